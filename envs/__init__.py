@@ -1,0 +1,1 @@
+"""TorchRL environments (installed as ``eyerl.envs``)."""

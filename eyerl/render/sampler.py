@@ -1,0 +1,188 @@
+"""The batched equirect sampler: B gazes x V views per gaze in one call.
+
+Two backends share the same sampling maps (``maps.py``) and texture atlas (``texture.py``):
+
+- ``"opencv"`` (CPU): the map arithmetic in torch, then one ``cv2.remap`` per (view, channel)
+  writing straight into the float32 output. OpenCV's remap is the fastest bilinear sampler on
+  CPU (``benchmarks/render.py``); the loop is over the B*V*C output planes, each a whole image.
+- ``"torch"`` (any device, the CUDA path): the whole batch at once, bilinear taps gathered from
+  the flattened atlas. Coordinates stay float32 whatever the texture dtype, so fp16 textures
+  keep sub-texel accuracy.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+from jaxtyping import Bool, Float, Int
+from torch import Tensor
+
+from eyerl.render.maps import MapCache, MapEntry
+from eyerl.render.texture import EquirectTextures
+
+Backend = Literal["auto", "opencv", "torch"]
+
+
+class EquirectSampler:
+    """Renders V fixed ray bundles (e.g. the L pyramid levels) for a batch of gazes.
+
+    Args:
+        directions: (V, h, w, 3) camera-frame unit rays (OpenCV axes).
+        valid: (V, h, w) bool, False where the output stays black.
+        backend: "opencv" (CPU only), "torch", or "auto" (OpenCV on CPU float32, else torch).
+        cache_bytes: budget of the per-elevation map cache, per device and atlas layout.
+    """
+
+    def __init__(
+        self,
+        directions: Float[Tensor, "V h w 3"],
+        valid: Bool[Tensor, "V h w"],
+        *,
+        backend: Backend = "auto",
+        cache_bytes: int = 1 << 30,
+    ):
+        if directions.ndim != 4 or directions.shape[-1] != 3 or valid.shape != directions.shape[:-1]:
+            raise ValueError(
+                f"EquirectSampler: expected directions (V,h,w,3) and valid (V,h,w), got "
+                f"{tuple(directions.shape)} and {tuple(valid.shape)}"
+            )
+        self.directions = directions
+        self.valid = valid
+        self.backend = backend
+        self.cache_bytes = cache_bytes
+        self._caches: dict[tuple, MapCache] = {}
+
+    @property
+    def views(self) -> int:
+        return self.directions.shape[0]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(h, w) of each view."""
+        return self.directions.shape[1], self.directions.shape[2]
+
+    def cache(self, textures: EquirectTextures) -> MapCache:
+        key = (textures.layout, textures.device)
+        if key not in self._caches:
+            self._caches[key] = MapCache(
+                self.directions, self.valid, textures.layout, textures.device, self.cache_bytes
+            )
+        return self._caches[key]
+
+    def __call__(
+        self,
+        textures: EquirectTextures,
+        azimuth: Float[Tensor, "B"],
+        elevation: Float[Tensor, "B"],
+        index: Int[Tensor, "B"] | None = None,
+        *,
+        out: Tensor | None = None,
+    ) -> Float[Tensor, "B V C h w"]:
+        """Sample views for gazes (radians); ``index`` picks each gaze's panorama (default:
+        all the first one if there is one panorama, else the i-th for the i-th gaze)."""
+        b = azimuth.shape[0]
+        n = len(textures)
+        if index is None:
+            if n not in (1, b):
+                raise ValueError(f"render: {n} panoramas for {b} gazes; pass an index")
+            index = torch.zeros(b, dtype=torch.long) if n == 1 else torch.arange(b)
+        elif index.shape != (b,) or int(index.min()) < 0 or int(index.max()) >= n:
+            raise ValueError(f"render: index must be ({b},) with values in [0, {n}), got {index.tolist()}")
+        cache = self.cache(textures)
+        bins, eps = cache.split(elevation)
+        # Azimuth shift in turns, in [0, 1): un(az) = un(0) - az / 2pi.
+        shift = torch.remainder(-azimuth.detach().to("cpu", torch.float64) / (2 * math.pi), 1.0)
+        entries = [cache.get(i) for i in bins]
+        backend = self.backend
+        if backend == "auto":
+            use_cv = textures.device.type == "cpu" and textures.atlas.dtype == torch.float32
+            backend = "opencv" if use_cv else "torch"
+        h, w = self.shape
+        shape = (b, self.views, textures.channels, h, w)
+        if out is None:
+            out = torch.empty(shape, dtype=textures.atlas.dtype, device=textures.device)
+        elif tuple(out.shape) != shape:
+            raise ValueError(f"render: out must have shape {shape}, got {tuple(out.shape)}")
+        idx = [int(i) for i in index.tolist()]
+        if backend == "opencv":
+            _sample_opencv(textures, entries, shift.tolist(), eps.tolist(), idx, out)
+        else:
+            _sample_torch(textures, entries, shift, eps, torch.as_tensor(idx), out)
+        return out
+
+
+def _coords(e: MapEntry, s: float, eps: float, X: Tensor, Y: Tensor) -> None:
+    """X = A + s S + eps DX and Y = B + eps DY, written into X and Y."""
+    torch.add(e.A, e.S, alpha=s, out=X)
+    if abs(eps) > 1e-9:
+        X.add_(e.DX, alpha=eps)
+        torch.add(e.B, e.DY, alpha=eps, out=Y)
+    else:
+        Y.copy_(e.B)
+
+
+def _sample_opencv(
+    textures: EquirectTextures,
+    entries: list[MapEntry],
+    shift: list[float],
+    eps: list[float],
+    index: list[int],
+    out: Tensor,
+) -> None:
+    if not out.is_contiguous():
+        raise ValueError("render: the opencv backend needs a contiguous output")
+    atlas = textures.atlas.numpy()
+    out_np = out.numpy()
+    v, h, w = entries[0].A.shape
+    X = torch.empty((v, h, w), dtype=torch.float32)
+    Y = torch.empty((v, h, w), dtype=torch.float32)
+    Xn, Yn = X.numpy(), Y.numpy()
+    for b, e in enumerate(entries):
+        _coords(e, shift[b], eps[b], X, Y)
+        planes = atlas[index[b]]
+        for j in range(v):
+            for c in range(planes.shape[0]):
+                cv2.remap(
+                    planes[c], Xn[j], Yn[j], cv2.INTER_LINEAR,
+                    dst=out_np[b, j, c], borderMode=cv2.BORDER_REPLICATE,
+                )  # fmt: skip
+
+
+def _sample_torch(
+    textures: EquirectTextures,
+    entries: list[MapEntry],
+    shift: Tensor,
+    eps: Tensor,
+    index: Tensor,
+    out: Tensor,
+) -> None:
+    dev = textures.device
+    A, S, DX, B, DY = (torch.stack([getattr(e, f) for e in entries]) for f in ("A", "S", "DX", "B", "DY"))
+    s = shift.to(dev, torch.float32).view(-1, 1, 1, 1)
+    ep = eps.to(dev, torch.float32).view(-1, 1, 1, 1)
+    X = A + s * S + ep * DX
+    Y = B + ep * DY
+    n, c, ha, wa = textures.atlas.shape
+    x0f, y0f = torch.floor(X), torch.floor(Y)
+    fx, fy = (X - x0f).unsqueeze(2), (Y - y0f).unsqueeze(2)
+    x0 = x0f.long().clamp(0, wa - 2)
+    y0 = y0f.long().clamp(0, ha - 2)
+    base = (index.to(dev).view(-1, 1, 1, 1) * ha + y0) * wa + x0  # (B, V, h, w)
+    flat = textures.atlas.permute(1, 0, 2, 3).reshape(c, -1)  # (C, N*ha*wa)
+
+    def tap(offset: int) -> Tensor:
+        vals = flat[:, (base + offset).reshape(-1)]  # (C, B*V*h*w)
+        return vals.view(c, *base.shape).permute(1, 2, 0, 3, 4).to(torch.float32)
+
+    top = tap(0) * (1 - fx) + tap(1) * fx
+    bottom = tap(wa) * (1 - fx) + tap(wa + 1) * fx
+    out.copy_(top * (1 - fy) + bottom * fy)
+
+
+def as_numpy_image(view: Tensor) -> np.ndarray:
+    """(3, h, w) float view in [0, 1] -> (h, w, 3) uint8 RGB for saving or display."""
+    return (view.detach().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255 + 0.5).astype(np.uint8)

@@ -1,0 +1,1 @@
+"""Robot drivers (installed as ``eyerl.hardware``)."""
