@@ -1,0 +1,135 @@
+"""The batched sampler: seam wrap, batching, backends, the elevation correction, anti-aliasing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from eyerl.render import (
+    EquirectTextures,
+    FovealPyramid,
+    PinholeCamera,
+    eye_camera,
+    render,
+    render_pyramid,
+    sampler_for,
+)
+from eyerl.render.maps import compute_entry
+from eyerl.render.texture import AtlasLayout
+
+deg = math.radians
+
+
+def test_seam_wraps_like_a_rolled_panorama(jordan_pond_small):
+    # Rolling the panorama by half its width turns the world by pi: a view across the seam of
+    # the original is a view of the middle of the rolled one.
+    rolled = torch.roll(jordan_pond_small, shifts=jordan_pond_small.shape[-1] // 2, dims=-1)
+    cam = PinholeCamera(70, 96)
+    az = torch.tensor([deg(179.0), deg(-178.0), deg(180.0)])
+    el = torch.tensor([0.0, deg(20.0), deg(-35.0)])
+    a = render(jordan_pond_small, az, el, cam)
+    b = render(rolled, az - math.pi, el, cam)
+    assert (a - b).abs().max() < 2e-3
+    assert a.std() > 0.05  # a real image, not a blank
+
+
+def test_batch_equals_one_by_one_and_backends_agree(jordan_pond_small):
+    cam = PinholeCamera(55, (80, 60))
+    az = torch.tensor([0.3, -2.9, 1.7, 3.1])
+    el = torch.tensor([0.1, -0.6, 0.9, 0.0])
+    batch = render(jordan_pond_small, az, el, cam)
+    assert batch.shape == (4, 3, 60, 80) and batch.dtype == torch.float32
+    for i in range(4):
+        torch.testing.assert_close(render(jordan_pond_small, az[i : i + 1], el[i : i + 1], cam)[0], batch[i])
+    torch.testing.assert_close(render(jordan_pond_small, az, el, cam, backend="torch"), batch, atol=1e-4, rtol=0)
+
+
+def test_one_panorama_per_gaze(jordan_pond_small, world_map):
+    import torch.nn.functional as F
+
+    other = F.interpolate(world_map[None].float(), size=(512, 1024), mode="area")[0].round().to(torch.uint8)
+    both = torch.stack((jordan_pond_small, other))
+    cam = PinholeCamera(60, 48)
+    views = render(both, [0.5, 0.5], [0.2, 0.2], cam)
+    torch.testing.assert_close(views[0], render(jordan_pond_small, 0.5, 0.2, cam)[0])
+    torch.testing.assert_close(views[1], render(other, 0.5, 0.2, cam)[0])
+
+
+def test_uint8_and_float_scales(jordan_pond_small):
+    cam = PinholeCamera(60, 32)
+    v8 = render(jordan_pond_small, 0.0, 0.0, cam)
+    assert 0.0 <= float(v8.min()) and float(v8.max()) <= 1.0
+    vf = render(jordan_pond_small.float() * 4.0, 0.0, 0.0, cam)  # e.g. linear HDR radiance
+    torch.testing.assert_close(vf, v8 * 255 * 4.0, atol=1e-3, rtol=1e-5)
+
+
+def test_elevation_correction_matches_exact_maps():
+    cam = PinholeCamera(40, 64)
+    rays = cam.rays()
+    layout = AtlasLayout.for_size(2048, 1024)
+    sampler = sampler_for(cam)
+    tex = EquirectTextures(layout, torch.zeros(1, 3, layout.atlas_height, layout.atlas_width))
+    cache = sampler.cache(tex)
+    for el_deg in (0.2, 13.37, -41.1, 62.24):
+        el = deg(el_deg)
+        bins, eps = cache.split(torch.tensor([el]))
+        e = cache.get(bins[0])
+        exact = compute_entry(rays.directions[None], rays.valid[None], layout, el)
+        # Compare where both pick the same mip level (the level can flip at a boundary).
+        same = (exact.S == e.S) & (exact.B > e.B.min() - 1)
+        x = e.A + float(eps[0]) * e.DX
+        y = e.B + float(eps[0]) * e.DY
+        assert float((x - exact.A)[same].abs().max()) < 0.01, el_deg
+        assert float((y - exact.B)[same].abs().max()) < 0.01, el_deg
+
+
+def test_wide_view_of_fine_stripes_is_anti_aliased():
+    # 1-pixel vertical stripes: sampled without prefiltering, a wide view would alias into
+    # coarse bands; through the mip pyramid it becomes the stripes' mean grey.
+    h, w = 512, 1024
+    stripes = (torch.arange(w) % 2).to(torch.uint8).mul(255).expand(3, h, w).contiguous()
+    view = render(stripes, 0.0, 0.0, PinholeCamera(120, 64))[0]
+    assert abs(float(view.mean()) - 0.5) < 0.02
+    assert float(view.std()) < 0.03
+
+
+def test_magnified_view_keeps_full_resolution(jordan_pond):
+    # A narrow view samples the full-resolution level: its detail survives.
+    view = render(jordan_pond, 0.0, deg(-10.0), PinholeCamera(10, 128))[0]
+    assert float(view.std()) > 0.05
+
+
+def test_invalid_pixels_are_black(jordan_pond_small):
+    pyr = FovealPyramid(levels=2, resolution=64, fovea_px=480.0)
+    views = render_pyramid(jordan_pond_small, 0.0, 0.0, pyr)
+    valid = pyr.rays().valid
+    top = views[0, 1]
+    assert not bool(valid[1].all())  # the full-frame crop reaches beyond a 1920x1200 sensor
+    assert float(top[:, ~valid[1]].abs().max()) == 0.0
+    assert float(top[:, valid[1]].mean()) > 0.1
+    eye = render(jordan_pond_small, 0.0, 0.0, eye_camera())
+    assert eye.shape == (1, 3, 1200, 1920)
+
+
+@pytest.mark.parametrize(
+    ("panorama", "az", "el", "match"),
+    [
+        (torch.zeros(3, 100, 100, dtype=torch.uint8), 0.0, 0.0, "2:1"),
+        (torch.zeros(100, 200, dtype=torch.uint8), 0.0, 0.0, "shape"),
+        (torch.zeros(4, 100, 200, dtype=torch.uint8), 0.0, 0.0, "shape"),
+        (torch.zeros(3, 100, 200, dtype=torch.int32), 0.0, 0.0, "dtype"),
+        (torch.full((3, 100, 200), math.nan), 0.0, 0.0, "NaN"),
+        (np.zeros((100, 200, 3), np.uint8), 0.0, 0.0, "torch.Tensor"),
+        (torch.zeros(3, 100, 200), [0.0, math.nan], [0.0, 0.0], "azimuth"),
+        (torch.zeros(3, 100, 200), [0.0], [math.inf], "elevation"),
+        (torch.zeros(3, 100, 200), [0.0, 1.0], [0.0], "one shape"),
+        (torch.zeros(3, 100, 200), [[0.0]], [[0.0]], "azimuth"),
+        (torch.zeros(2, 3, 100, 200), [0.0, 1.0, 2.0], [0.0, 0.0, 0.0], "2 panoramas for 3 gazes"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(panorama, az, el, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        render(panorama, az, el, PinholeCamera(60, 16))
