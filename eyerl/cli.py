@@ -19,7 +19,14 @@ import tyro
 
 from eyerl.data.panoramas import PanoramaError, load_panorama
 from eyerl.io import write_image
-from eyerl.render import PYRAMID_PRESETS, PinholeCamera, as_numpy_image, eye_camera, render, render_pyramid
+from eyerl.render import (
+    PYRAMID_PRESETS,
+    PinholeCamera,
+    as_numpy_image,
+    eye_camera,
+    render,
+    render_pyramid,
+)
 from eyerl.render.sheet import contact_sheet
 
 
@@ -52,15 +59,22 @@ class RenderCommand:
         if len(el) == 1:
             el = el * len(az)
         if len(el) != len(az):
-            raise ValueError(f"--elevation: give one value or one per azimuth ({len(az)}), got {len(el)}")
+            raise ValueError(
+                f"--elevation: give one value or one per azimuth ({len(az)}), got {len(el)}"
+            )
         pano = load_panorama(self.panorama)
         if self.pyramid:
             views = render_pyramid(pano, az, el, PYRAMID_PRESETS[self.preset])
-            labels = [f"az {a:+.1f} el {e:+.1f}" for a, e in zip(self.azimuth_deg, map(math.degrees, el), strict=True)]
+            labels = [
+                f"az {a:+.1f} el {e:+.1f}"
+                for a, e in zip(self.azimuth_deg, map(math.degrees, el), strict=True)
+            ]
             image = contact_sheet(views, labels)
         else:
             if len(az) != 1:
-                raise ValueError("--azimuth: a single view takes one gaze (use --pyramid for several)")
+                raise ValueError(
+                    "--azimuth: a single view takes one gaze (use --pyramid for several)"
+                )
             camera = eye_camera() if self.fisheye else PinholeCamera(self.fov_deg, self.size)
             image = as_numpy_image(render(pano, az, el, camera)[0])
         return write_image(self.out, image)

@@ -20,7 +20,14 @@ import tyro
 
 from eyerl.data import default_panorama, load_panorama
 from eyerl.io import write_image
-from eyerl.render import PYRAMID_PRESETS, EquirectTextures, as_numpy_image, eye_camera, render, render_pyramid
+from eyerl.render import (
+    PYRAMID_PRESETS,
+    EquirectTextures,
+    as_numpy_image,
+    eye_camera,
+    render,
+    render_pyramid,
+)
 from eyerl.render.sheet import contact_sheet
 
 
@@ -32,7 +39,12 @@ class DemoConfig:
     """Equirect panorama to look around in (default: Jordan Pond, shipped with eyerl)."""
     preset: Literal["paper", "release", "no-fovea"] = "paper"
     """Foveal pyramid preset."""
-    gazes_deg: tuple[tuple[float, float], ...] = ((0.0, 0.0), (60.0, 5.0), (-75.0, -20.0), (170.0, 15.0))
+    gazes_deg: tuple[tuple[float, float], ...] = (
+        (0.0, 0.0),
+        (60.0, 5.0),
+        (-75.0, -20.0),
+        (170.0, 15.0),
+    )
     """(azimuth, elevation) pairs in degrees."""
 
 
@@ -47,10 +59,14 @@ def main(cfg: DemoConfig) -> None:
     elapsed = time.perf_counter() - start
     labels = [f"azimuth {a:+.0f} deg, elevation {e:+.0f} deg" for a, e in cfg.gazes_deg]
     sheet = write_image(cfg.out / "pyramid_sheet.png", contact_sheet(views, labels))
-    eye = write_image(cfg.out / "eye_view.png", as_numpy_image(render(textures, az[:1], el[:1], eye_camera())[0]))
+    eye = write_image(
+        cfg.out / "eye_view.png", as_numpy_image(render(textures, az[:1], el[:1], eye_camera())[0])
+    )
 
     b, nl, _, r, _ = views.shape
-    print(f"rendered {b} gazes x {nl} levels x {r}x{r} from {cfg.panorama.name} in {elapsed * 1e3:.0f} ms")
+    print(
+        f"rendered {b} gazes x {nl} levels x {r}x{r} from {cfg.panorama.name} in {elapsed * 1e3:.0f} ms"
+    )
     print(f"pyramid contact sheet: {sheet}")
     print(f"full eye-camera view:  {eye}")
 

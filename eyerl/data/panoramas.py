@@ -48,7 +48,9 @@ def load_panorama(path: str | Path, *, size: tuple[int, int] | None = None) -> T
     if not path.is_file():
         raise PanoramaError(f"{path}: no such file")
     if path.suffix.lower() not in PANORAMA_SUFFIXES:
-        raise PanoramaError(f"{path}: unsupported panorama type {path.suffix!r} (use {', '.join(PANORAMA_SUFFIXES)})")
+        raise PanoramaError(
+            f"{path}: unsupported panorama type {path.suffix!r} (use {', '.join(PANORAMA_SUFFIXES)})"
+        )
     hdr = path.suffix.lower() in (".hdr", ".exr")
     flags = cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR if hdr else cv2.IMREAD_UNCHANGED
     img = cv2.imread(str(path), flags)
@@ -64,7 +66,9 @@ def load_panorama(path: str | Path, *, size: tuple[int, int] | None = None) -> T
     img = tone_map(img) if hdr or img.dtype != np.uint8 else img
     h, w = img.shape[:2]
     if w != 2 * h:
-        raise PanoramaError(f"{path}: an equirect panorama is 2:1 (width = 2 x height), this one is {w}x{h}")
+        raise PanoramaError(
+            f"{path}: an equirect panorama is 2:1 (width = 2 x height), this one is {w}x{h}"
+        )
     if size is not None:
         sw, sh = size
         if sw != 2 * sh:
@@ -78,7 +82,9 @@ def list_panoramas(folder: str | Path) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         raise PanoramaError(f"{folder}: not a folder")
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in PANORAMA_SUFFIXES)
+    files = sorted(
+        p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in PANORAMA_SUFFIXES
+    )
     if not files:
         raise PanoramaError(f"{folder}: holds no panoramas ({', '.join(PANORAMA_SUFFIXES)})")
     return files

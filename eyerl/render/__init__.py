@@ -9,7 +9,14 @@ The public API::
 Angles are radians; frames and pixel conventions are in docs/conventions.md.
 """
 
-from eyerl.render.api import as_textures, check_angles, check_panorama, render, render_pyramid, sampler_for
+from eyerl.render.api import (
+    as_textures,
+    check_angles,
+    check_panorama,
+    render,
+    render_pyramid,
+    sampler_for,
+)
 from eyerl.render.cameras import Camera, FisheyeCamera, PinholeCamera, RayBundle, eye_camera
 from eyerl.render.geometry import (
     R_world_camera,

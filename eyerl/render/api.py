@@ -21,9 +21,13 @@ Angles = Tensor | Sequence[float] | float
 def check_panorama(panorama: Tensor, name: str = "panorama") -> None:
     """Raise a clear ValueError unless ``panorama`` is a (3,H,W) or (B,3,H,W) 2:1 image tensor."""
     if not isinstance(panorama, Tensor):
-        raise TypeError(f"{name}: expected a torch.Tensor or EquirectTextures, got {type(panorama).__name__}")
+        raise TypeError(
+            f"{name}: expected a torch.Tensor or EquirectTextures, got {type(panorama).__name__}"
+        )
     if panorama.ndim not in (3, 4) or panorama.shape[-3] != 3:
-        raise ValueError(f"{name}: expected shape (3,H,W) or (B,3,H,W), got {tuple(panorama.shape)}")
+        raise ValueError(
+            f"{name}: expected shape (3,H,W) or (B,3,H,W), got {tuple(panorama.shape)}"
+        )
     if not (panorama.dtype == torch.uint8 or panorama.dtype.is_floating_point):
         raise ValueError(f"{name}: expected uint8 or floating dtype, got {panorama.dtype}")
     h, w = panorama.shape[-2:]
@@ -70,9 +74,13 @@ def _prepare(panorama: Panorama, azimuth: Angles, elevation: Angles):
     az = check_angles(azimuth, "azimuth")
     el = check_angles(elevation, "elevation")
     if az.shape != el.shape:
-        raise ValueError(f"azimuth and elevation must have one shape, got {tuple(az.shape)} and {tuple(el.shape)}")
+        raise ValueError(
+            f"azimuth and elevation must have one shape, got {tuple(az.shape)} and {tuple(el.shape)}"
+        )
     if len(textures) not in (1, az.shape[0]):
-        raise ValueError(f"render: {len(textures)} panoramas for {az.shape[0]} gazes (need 1 or one per gaze)")
+        raise ValueError(
+            f"render: {len(textures)} panoramas for {az.shape[0]} gazes (need 1 or one per gaze)"
+        )
     return textures, az, el
 
 

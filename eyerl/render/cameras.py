@@ -42,7 +42,9 @@ class RayBundle:
 def pixel_grid(width: int, height: int) -> tuple[Tensor, Tensor]:
     """(u, v) float64 grids of pixel-centre coordinates, each (height, width)."""
     v, u = torch.meshgrid(
-        torch.arange(height, dtype=torch.float64), torch.arange(width, dtype=torch.float64), indexing="ij"
+        torch.arange(height, dtype=torch.float64),
+        torch.arange(width, dtype=torch.float64),
+        indexing="ij",
     )
     return u, v
 
@@ -151,16 +153,20 @@ class FisheyeCamera(_Camera):
         D: (k1, k2, k3, k4).
     """
 
-    width: int  # type: ignore[misc]
-    height: int  # type: ignore[misc]
+    width: int
+    height: int
     K: tuple[float, float, float, float]
     D: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.height < 1:
-            raise ValueError(f"FisheyeCamera: size must be positive, got {self.width}x{self.height}")
+            raise ValueError(
+                f"FisheyeCamera: size must be positive, got {self.width}x{self.height}"
+            )
         if len(self.K) != 4 or len(self.D) != 4:
-            raise ValueError("FisheyeCamera: K must be (fx, fy, cx, cy) and D must be (k1, k2, k3, k4)")
+            raise ValueError(
+                "FisheyeCamera: K must be (fx, fy, cx, cy) and D must be (k1, k2, k3, k4)"
+            )
         if not (self.K[0] > 0 and self.K[1] > 0):
             raise ValueError(f"FisheyeCamera: focal lengths must be positive, got {self.K[:2]}")
         if not all(math.isfinite(x) for x in (*self.K, *self.D)):
@@ -227,7 +233,9 @@ class FisheyeCamera(_Camera):
         fx, fy, cx, cy = self.K
         r = torch.hypot(d[..., 0], d[..., 1])
         theta = torch.atan2(r, d[..., 2])
-        scale = torch.where(r > 1e-12, self._distort(theta) / r.clamp_min(1e-12), torch.ones_like(r))
+        scale = torch.where(
+            r > 1e-12, self._distort(theta) / r.clamp_min(1e-12), torch.ones_like(r)
+        )
         return fx * d[..., 0] * scale + cx, fy * d[..., 1] * scale + cy, theta <= self.max_theta
 
 

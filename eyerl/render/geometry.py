@@ -21,13 +21,17 @@ R_WORLD_CAMERA0 = torch.tensor(
 )
 
 
-def gaze_direction(azimuth: Float[Tensor, "*B"], elevation: Float[Tensor, "*B"]) -> Float[Tensor, "*B 3"]:
+def gaze_direction(
+    azimuth: Float[Tensor, "*B"], elevation: Float[Tensor, "*B"]
+) -> Float[Tensor, "*B 3"]:
     """Unit gaze vector d = (cos el cos az, cos el sin az, sin el) in the world frame."""
     ce = torch.cos(elevation)
     return torch.stack((ce * torch.cos(azimuth), ce * torch.sin(azimuth), torch.sin(elevation)), -1)
 
 
-def direction_to_angles(d: Float[Tensor, "*B 3"]) -> tuple[Float[Tensor, "*B"], Float[Tensor, "*B"]]:
+def direction_to_angles(
+    d: Float[Tensor, "*B 3"],
+) -> tuple[Float[Tensor, "*B"], Float[Tensor, "*B"]]:
     """(azimuth, elevation) in radians of (not necessarily unit) world directions.
 
     Azimuth lies in (-pi, pi], elevation in [-pi/2, pi/2].
@@ -50,7 +54,9 @@ def rotation_y(angle: Float[Tensor, "*B"]) -> Float[Tensor, "*B 3 3"]:
     return torch.stack((c, z, s, z, o, z, -s, z, c), -1).reshape(*angle.shape, 3, 3)
 
 
-def R_world_camera(azimuth: Float[Tensor, "*B"], elevation: Float[Tensor, "*B"]) -> Float[Tensor, "*B 3 3"]:
+def R_world_camera(
+    azimuth: Float[Tensor, "*B"], elevation: Float[Tensor, "*B"]
+) -> Float[Tensor, "*B 3 3"]:
     """Rotation taking camera-frame (OpenCV) vectors to the world frame for a gaze.
 
     The camera first pitches up by ``elevation`` (a rotation by -elevation about world y), then

@@ -26,8 +26,6 @@ from torch import Tensor
 from eyerl.render.geometry import R_world_camera, direction_to_angles
 from eyerl.render.texture import ELEVATION_STEP_DEG, AtlasLayout
 
-_DERIVATIVE_STEP = 1e-4  # rad, for the elevation derivative of the maps
-
 
 @dataclass(frozen=True)
 class MapEntry:
@@ -46,8 +44,11 @@ class MapEntry:
 
 def equirect_uv(
     directions: Float[Tensor, "V h w 3"], elevation: float
-) -> tuple[Float[Tensor, "V h w"], Float[Tensor, "V h w"]]:
-    """Normalised equirect coordinates of camera rays at gaze (0, elevation), float64.
+) -> tuple[
+    Float[Tensor, "V h w"], Float[Tensor, "V h w"], Float[Tensor, "V h w"], Float[Tensor, "V h w"]
+]:
+    """Normalised equirect coordinates of camera rays at gaze (0, elevation), and their
+    derivatives with respect to the elevation, all float64.
 
     un = 0.5 - azimuth / 2pi in [0, 1) (turns, wrapped), vn = 0.5 - elevation / pi in [0, 1].
     Pixel centre coordinates of a W x H level are un W - 0.5 and vn H - 0.5.
@@ -58,7 +59,13 @@ def equirect_uv(
     az, el = direction_to_angles(d)
     un = torch.remainder(0.5 - az / (2 * math.pi), 1.0)
     vn = 0.5 - el / math.pi
-    return un, vn
+    # Raising the gaze by eps rotates every ray by -eps about world y: d' = (-d_z, 0, d_x), so
+    # d(az)/d(eps) = d_y d_z / rho^2 and d(el)/d(eps) = d_x / rho, with rho = |(d_x, d_y)|.
+    dx, dy, dz = d.unbind(-1)
+    rho2 = (dx * dx + dy * dy).clamp_min(1e-12)
+    dun = -(dy * dz / rho2) / (2 * math.pi)
+    dvn = -(dx / rho2.sqrt()) / math.pi
+    return un, vn, dun, dvn
 
 
 def _wrap_half(x: Tensor) -> Tensor:
@@ -92,12 +99,8 @@ def compute_entry(
     layout: AtlasLayout,
     elevation: float,
 ) -> MapEntry:
-    """Exact sampling map at ``elevation`` (rad) with its elevation derivative, in float64 then float32."""
-    un, vn = equirect_uv(directions, elevation)
-    up_u, up_v = equirect_uv(directions, elevation + _DERIVATIVE_STEP)
-    dn_u, dn_v = equirect_uv(directions, elevation - _DERIVATIVE_STEP)
-    dun = _wrap_half(up_u - dn_u) / (2 * _DERIVATIVE_STEP)
-    dvn = (up_v - dn_v) / (2 * _DERIVATIVE_STEP)
+    """Exact sampling map at ``elevation`` (rad) with its elevation derivative (float64, stored float32)."""
+    un, vn, dun, dvn = equirect_uv(directions, elevation)
 
     rho = _footprint(un, vn, layout.width, layout.height)
     k = torch.round(2 * torch.log2(rho.clamp_min(1e-6))).clamp(0, len(layout.levels) - 1).long()
@@ -168,7 +171,9 @@ class MapCache:
             self._entries.move_to_end(index)
             return entry
         entry = compute_entry(self.directions, self.valid, self.layout, index * self.step)
-        entry = MapEntry(*(t.to(self.device) for t in (entry.A, entry.S, entry.DX, entry.B, entry.DY)))
+        entry = MapEntry(
+            *(t.to(self.device) for t in (entry.A, entry.S, entry.DX, entry.B, entry.DY))
+        )
         self._entries[index] = entry
         self._bytes += entry.nbytes
         while self._bytes > self.max_bytes and len(self._entries) > 1:

@@ -67,7 +67,9 @@ class FovealPyramid:
         """OpenCV pixel coordinates (u, v), each (R, R) float64, of crop ``level``'s pixel centres."""
         side, r = self.crop_sizes[level], self.resolution
         t = (torch.arange(r, dtype=torch.float64) + 0.5 - r / 2) * (side / r)
-        v, u = torch.meshgrid(t + self.camera.height / 2 - 0.5, t + self.camera.width / 2 - 0.5, indexing="ij")
+        v, u = torch.meshgrid(
+            t + self.camera.height / 2 - 0.5, t + self.camera.width / 2 - 0.5, indexing="ij"
+        )
         return u, v
 
     def rays(self) -> RayBundle:

@@ -45,7 +45,11 @@ class EquirectSampler:
         backend: Backend = "auto",
         cache_bytes: int = 1 << 30,
     ):
-        if directions.ndim != 4 or directions.shape[-1] != 3 or valid.shape != directions.shape[:-1]:
+        if (
+            directions.ndim != 4
+            or directions.shape[-1] != 3
+            or valid.shape != directions.shape[:-1]
+        ):
             raise ValueError(
                 f"EquirectSampler: expected directions (V,h,w,3) and valid (V,h,w), got "
                 f"{tuple(directions.shape)} and {tuple(valid.shape)}"
@@ -76,9 +80,9 @@ class EquirectSampler:
     def __call__(
         self,
         textures: EquirectTextures,
-        azimuth: Float[Tensor, "B"],
-        elevation: Float[Tensor, "B"],
-        index: Int[Tensor, "B"] | None = None,
+        azimuth: Float[Tensor, " B"],
+        elevation: Float[Tensor, " B"],
+        index: Int[Tensor, " B"] | None = None,
         *,
         out: Tensor | None = None,
     ) -> Float[Tensor, "B V C h w"]:
@@ -91,7 +95,9 @@ class EquirectSampler:
                 raise ValueError(f"render: {n} panoramas for {b} gazes; pass an index")
             index = torch.zeros(b, dtype=torch.long) if n == 1 else torch.arange(b)
         elif index.shape != (b,) or int(index.min()) < 0 or int(index.max()) >= n:
-            raise ValueError(f"render: index must be ({b},) with values in [0, {n}), got {index.tolist()}")
+            raise ValueError(
+                f"render: index must be ({b},) with values in [0, {n}), got {index.tolist()}"
+            )
         cache = self.cache(textures)
         bins, eps = cache.split(elevation)
         # Azimuth shift in turns, in [0, 1): un(az) = un(0) - az / 2pi.
@@ -115,14 +121,14 @@ class EquirectSampler:
         return out
 
 
-def _coords(e: MapEntry, s: float, eps: float, X: Tensor, Y: Tensor) -> None:
-    """X = A + s S + eps DX and Y = B + eps DY, written into X and Y."""
+def _coords(e: MapEntry, s: float, eps: float, X: Tensor, Y: Tensor) -> Tensor:
+    """X = A + s S + eps DX written into X; returns Y = B + eps DY (written into Y, or B itself
+    when the gaze sits on the cached elevation)."""
     torch.add(e.A, e.S, alpha=s, out=X)
-    if abs(eps) > 1e-9:
-        X.add_(e.DX, alpha=eps)
-        torch.add(e.B, e.DY, alpha=eps, out=Y)
-    else:
-        Y.copy_(e.B)
+    if abs(eps) < 1e-9:
+        return e.B
+    X.add_(e.DX, alpha=eps)
+    return torch.add(e.B, e.DY, alpha=eps, out=Y)
 
 
 def _sample_opencv(
@@ -140,9 +146,9 @@ def _sample_opencv(
     v, h, w = entries[0].A.shape
     X = torch.empty((v, h, w), dtype=torch.float32)
     Y = torch.empty((v, h, w), dtype=torch.float32)
-    Xn, Yn = X.numpy(), Y.numpy()
+    Xn = X.numpy()
     for b, e in enumerate(entries):
-        _coords(e, shift[b], eps[b], X, Y)
+        Yn = _coords(e, shift[b], eps[b], X, Y).numpy()
         planes = atlas[index[b]]
         for j in range(v):
             for c in range(planes.shape[0]):
@@ -161,12 +167,14 @@ def _sample_torch(
     out: Tensor,
 ) -> None:
     dev = textures.device
-    A, S, DX, B, DY = (torch.stack([getattr(e, f) for e in entries]) for f in ("A", "S", "DX", "B", "DY"))
+    A, S, DX, B, DY = (
+        torch.stack([getattr(e, f) for e in entries]) for f in ("A", "S", "DX", "B", "DY")
+    )
     s = shift.to(dev, torch.float32).view(-1, 1, 1, 1)
     ep = eps.to(dev, torch.float32).view(-1, 1, 1, 1)
     X = A + s * S + ep * DX
     Y = B + ep * DY
-    n, c, ha, wa = textures.atlas.shape
+    _, c, ha, wa = textures.atlas.shape
     x0f, y0f = torch.floor(X), torch.floor(Y)
     fx, fy = (X - x0f).unsqueeze(2), (Y - y0f).unsqueeze(2)
     x0 = x0f.long().clamp(0, wa - 2)

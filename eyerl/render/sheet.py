@@ -20,7 +20,16 @@ def contact_sheet(
     for i in range(b):
         y = gap + i * (r + gap + label_h)
         if labels:
-            cv2.putText(sheet, labels[i], (gap, y + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+            cv2.putText(
+                sheet,
+                labels[i],
+                (gap, y + 16),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                (0, 0, 0),
+                1,
+                cv2.LINE_AA,
+            )
         for j in range(nl):
             x = gap + j * (r + gap)
             sheet[y + label_h : y + label_h + r, x : x + r] = as_numpy_image(views[i, j])

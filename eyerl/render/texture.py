@@ -105,12 +105,18 @@ def build_atlas(image: Float[Tensor, "C H W"]) -> tuple[AtlasLayout, np.ndarray]
     atlas = np.zeros((c, layout.atlas_height, layout.atlas_width), np.float32)
     m = layout.margin
     for lvl in layout.levels:
-        img = base if lvl.height == h else cv2.resize(base, (lvl.width, lvl.height), interpolation=cv2.INTER_AREA)
+        img = (
+            base
+            if lvl.height == h
+            else cv2.resize(base, (lvl.width, lvl.height), interpolation=cv2.INTER_AREA)
+        )
         img = img.reshape(lvl.height, lvl.width, c)
         cols = np.arange(2 * lvl.width + 2 * m) - m
         rows = np.clip(np.arange(lvl.height + 2 * m) - m, 0, lvl.height - 1)
         strip = img[rows][:, np.mod(cols, lvl.width)]
-        atlas[:, lvl.y0 : lvl.y0 + strip.shape[0], lvl.x0 : lvl.x0 + strip.shape[1]] = strip.transpose(2, 0, 1)
+        atlas[:, lvl.y0 : lvl.y0 + strip.shape[0], lvl.x0 : lvl.x0 + strip.shape[1]] = (
+            strip.transpose(2, 0, 1)
+        )
     return layout, atlas
 
 

@@ -20,7 +20,9 @@ def test_pinhole_focal_length_and_edges():
     # The FOV spans the pixel edges: the left edge of pixel 0 is at -45 deg.
     u, v, _ = cam.project(torch.tensor([[-1.0, 0.0, 1.0]], dtype=torch.float64))
     assert float(u[0]) == pytest.approx(-0.5) and float(v[0]) == pytest.approx(49.5)
-    torch.testing.assert_close(rays.directions.norm(dim=-1), torch.ones(100, 200, dtype=torch.float64))
+    torch.testing.assert_close(
+        rays.directions.norm(dim=-1), torch.ones(100, 200, dtype=torch.float64)
+    )
 
 
 def test_pinhole_project_inverts_rays():
@@ -38,7 +40,9 @@ def _reprojection_error(cam: FisheyeCamera, step: int) -> float:
     # OpenCV's fisheye model projects through x/z, so it only represents rays in front (theta < 90).
     valid &= d[..., 2] > 1e-6
     pts = d[valid].numpy().reshape(-1, 1, 3)
-    proj, _ = cv2.fisheye.projectPoints(pts, np.zeros(3), np.zeros(3), cam.K_matrix, np.array(cam.D))
+    proj, _ = cv2.fisheye.projectPoints(
+        pts, np.zeros(3), np.zeros(3), cam.K_matrix, np.array(cam.D)
+    )
     target = np.stack((u[valid.numpy()], v[valid.numpy()]), -1)
     return float(np.abs(proj.reshape(-1, 2) - target).max())
 
@@ -48,7 +52,9 @@ def _reprojection_error(cam: FisheyeCamera, step: int) -> float:
     [
         eye_camera(),
         FisheyeCamera(640, 480, (300.0, 305.0, 321.3, 238.7), (-0.02, 0.004, -0.001, 0.0002)),
-        FisheyeCamera(320, 320, (100.0, 100.0, 159.5, 159.5), (0.0, 0.0, 0.0, 0.0)),  # > 180 deg circle
+        FisheyeCamera(
+            320, 320, (100.0, 100.0, 159.5, 159.5), (0.0, 0.0, 0.0, 0.0)
+        ),  # > 180 deg circle
     ],
 )
 def test_fisheye_rays_match_cv2_projectPoints(cam):
@@ -73,7 +79,9 @@ def test_eye_camera_preset_like_the_real_eye():
     assert cam.K[0] == pytest.approx(1059.0)
     edges = torch.tensor([-0.5, 1919.5], dtype=torch.float64)
     d, valid = cam.pixel_rays(edges, torch.full((2,), 599.5, dtype=torch.float64))
-    fov = math.degrees(math.atan2(float(d[1, 0]), float(d[1, 2])) - math.atan2(float(d[0, 0]), float(d[0, 2])))
+    fov = math.degrees(
+        math.atan2(float(d[1, 0]), float(d[1, 2])) - math.atan2(float(d[0, 0]), float(d[0, 2]))
+    )
     assert fov == pytest.approx(110.0, abs=0.01) and bool(valid.all())
     assert cam.rays() is cam.rays()  # computed once
 

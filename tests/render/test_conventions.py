@@ -44,7 +44,9 @@ def test_camera_axes_in_world():
     torch.testing.assert_close(R[:, 2], gaze_direction(az, el)[0])  # z forward = gaze
     assert abs(float(R[2, 0])) < 1e-12  # x (right) stays horizontal: no roll
     # x right = the gaze turned 90 deg to the right; y down completes a right-handed frame.
-    torch.testing.assert_close(R[:, 0], gaze_direction(az - math.pi / 2, torch.zeros(1, dtype=torch.float64))[0])
+    torch.testing.assert_close(
+        R[:, 0], gaze_direction(az - math.pi / 2, torch.zeros(1, dtype=torch.float64))[0]
+    )
     torch.testing.assert_close(R[:, 1], torch.linalg.cross(R[:, 2], R[:, 0]))
     assert float(R[2, 1]) < 0  # image y points down when level
 
@@ -52,7 +54,9 @@ def test_camera_axes_in_world():
 def test_equirect_pixel_mapping():
     w, h = 800, 400
     # Centre column straight ahead, the image's right side to the right (negative azimuth).
-    az, el = equirect_to_angles(torch.tensor([w / 2 - 0.5, w - 0.5, -0.5]), torch.tensor([h / 2 - 0.5, -0.5, h - 0.5]), w, h)
+    az, el = equirect_to_angles(
+        torch.tensor([w / 2 - 0.5, w - 0.5, -0.5]), torch.tensor([h / 2 - 0.5, -0.5, h - 0.5]), w, h
+    )
     torch.testing.assert_close(az, torch.tensor([0.0, -math.pi, math.pi]))
     torch.testing.assert_close(el, torch.tensor([0.0, math.pi / 2, -math.pi / 2]))
     u = torch.rand(100, dtype=torch.float64) * w
@@ -78,7 +82,9 @@ def _py360_fov(fov_deg: float, size: int) -> float:
 
 
 def test_matches_py360convert_published_view(world_map):
-    ref = cv2.cvtColor(cv2.imread(str(TEST_DATA / "world_map_e2p_fov60_u120_v23_300.png")), cv2.COLOR_BGR2RGB)
+    ref = cv2.cvtColor(
+        cv2.imread(str(TEST_DATA / "world_map_e2p_fov60_u120_v23_300.png")), cv2.COLOR_BGR2RGB
+    )
     view = render(world_map, deg(-120), deg(23), PinholeCamera(_py360_fov(60, 300), 300))[0]
     mad = np.abs(view.permute(1, 2, 0).numpy() - ref.astype(np.float32) / 255).mean()
     assert mad < 2 / 255, f"mean abs difference {mad * 255:.2f}/255"
@@ -89,8 +95,12 @@ def test_matches_py360convert_e2p(jordan_pond_small, az_deg, el_deg):
     # A magnifying view (footprint < 1 texel), so that our anti-aliasing samples the full
     # resolution level like py360convert's plain bilinear lookup does.
     img = jordan_pond_small.permute(1, 2, 0).numpy()
-    ref = py360convert.e2p(img, fov_deg=20, u_deg=-az_deg, v_deg=el_deg, out_hw=(128, 128), mode="bilinear")
-    view = render(jordan_pond_small, deg(az_deg), deg(el_deg), PinholeCamera(_py360_fov(20, 128), 128))[0]
+    ref = py360convert.e2p(
+        img, fov_deg=20, u_deg=-az_deg, v_deg=el_deg, out_hw=(128, 128), mode="bilinear"
+    )
+    view = render(
+        jordan_pond_small, deg(az_deg), deg(el_deg), PinholeCamera(_py360_fov(20, 128), 128)
+    )[0]
     mad = np.abs(view.permute(1, 2, 0).numpy() - ref.astype(np.float32) / 255).mean()
     assert mad < 1 / 255, f"mean abs difference {mad * 255:.2f}/255"
 
@@ -119,5 +129,9 @@ def test_axes_cube_face_in_each_direction(axes_cube, face):
 def test_axes_cube_upright(axes_cube):
     view = render(axes_cube, 0.0, 0.0, PinholeCamera(160, 64))[0].numpy() * 255
     top, bottom = view[:, 1, 32], view[:, -2, 32]
-    assert top[0] > 180 and top[1] < 100 and top[2] > 180, f"top row shows {top.round()}, not magenta"
-    assert bottom[0] < 160 and bottom[1] > 200 and bottom[2] > 200, f"bottom row shows {bottom.round()}, not cyan"
+    assert top[0] > 180 and top[1] < 100 and top[2] > 180, (
+        f"top row shows {top.round()}, not magenta"
+    )
+    assert bottom[0] < 160 and bottom[1] > 200 and bottom[2] > 200, (
+        f"bottom row shows {bottom.round()}, not cyan"
+    )

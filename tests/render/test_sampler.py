@@ -43,14 +43,22 @@ def test_batch_equals_one_by_one_and_backends_agree(jordan_pond_small):
     batch = render(jordan_pond_small, az, el, cam)
     assert batch.shape == (4, 3, 60, 80) and batch.dtype == torch.float32
     for i in range(4):
-        torch.testing.assert_close(render(jordan_pond_small, az[i : i + 1], el[i : i + 1], cam)[0], batch[i])
-    torch.testing.assert_close(render(jordan_pond_small, az, el, cam, backend="torch"), batch, atol=1e-4, rtol=0)
+        torch.testing.assert_close(
+            render(jordan_pond_small, az[i : i + 1], el[i : i + 1], cam)[0], batch[i]
+        )
+    torch.testing.assert_close(
+        render(jordan_pond_small, az, el, cam, backend="torch"), batch, atol=1e-4, rtol=0
+    )
 
 
 def test_one_panorama_per_gaze(jordan_pond_small, world_map):
     import torch.nn.functional as F
 
-    other = F.interpolate(world_map[None].float(), size=(512, 1024), mode="area")[0].round().to(torch.uint8)
+    other = (
+        F.interpolate(world_map[None].float(), size=(512, 1024), mode="area")[0]
+        .round()
+        .to(torch.uint8)
+    )
     both = torch.stack((jordan_pond_small, other))
     cam = PinholeCamera(60, 48)
     views = render(both, [0.5, 0.5], [0.2, 0.2], cam)

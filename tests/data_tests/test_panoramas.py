@@ -1,0 +1,81 @@
+"""Panorama loading: JPEG, PNG (RGBA), Radiance HDR, and clear errors for bad files."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from eyerl.data import PanoramaError, list_panoramas, load_panorama, tone_map
+
+
+@pytest.mark.parametrize(
+    ("name", "size"),
+    [
+        ("jordan_pond_4096x2048.jpg", (4096, 2048)),
+        ("world_map_800x400.png", (800, 400)),  # RGBA: alpha dropped
+        ("venice_sunset_1024x512.hdr", (1024, 512)),
+        ("pedestrian_overpass_1024x512.hdr", (1024, 512)),
+    ],
+)
+def test_loads_real_panoramas(panoramas_dir, name, size):
+    pano = load_panorama(panoramas_dir / name)
+    assert pano.shape == (3, size[1], size[0]) and pano.dtype == torch.uint8
+    # A real image: neither blank nor saturated.
+    assert 30 < float(pano.float().mean()) < 250 and float(pano.float().std()) > 15
+
+
+def test_loads_rgb_in_rgb_order(panoramas_dir):
+    # The axes cube's front face (image centre) is red.
+    pano = load_panorama(panoramas_dir / "axes_cube_1024x512.png")
+    r, g, b = pano[:, 150, 512].tolist()
+    assert r > 200 and g < 50 and b < 50
+
+
+def test_tone_map_is_monotone_and_8bit():
+    ramp = np.geomspace(1e-3, 1e3, 64, dtype=np.float32)[None, :, None].repeat(3, axis=2)
+    out = tone_map(ramp)
+    assert out.dtype == np.uint8
+    assert np.all(np.diff(out[0, :, 0].astype(int)) >= 0) and out[0, 0, 0] < out[0, -1, 0]
+
+
+def test_resize_to_working_resolution(panoramas_dir):
+    pano = load_panorama(panoramas_dir / "jordan_pond_4096x2048.jpg", size=(512, 256))
+    assert pano.shape == (3, 256, 512)
+    with pytest.raises(PanoramaError, match="not 2:1"):
+        load_panorama(panoramas_dir / "jordan_pond_4096x2048.jpg", size=(500, 300))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(PanoramaError, match=r"nope\.jpg: no such file"):
+        load_panorama(tmp_path / "nope.jpg")
+
+
+def test_unreadable_file(tmp_path):
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"this is not a jpeg")
+    with pytest.raises(PanoramaError, match=r"broken\.jpg: cannot be decoded"):
+        load_panorama(bad)
+
+
+def test_not_two_to_one(tmp_path):
+    square = tmp_path / "square.png"
+    cv2.imwrite(str(square), np.zeros((64, 64, 3), np.uint8))
+    with pytest.raises(PanoramaError, match=r"square\.png: an equirect panorama is 2:1.*64x64"):
+        load_panorama(square)
+
+
+def test_unsupported_suffix(tmp_path):
+    f = tmp_path / "pano.gif"
+    f.write_bytes(b"GIF89a")
+    with pytest.raises(PanoramaError, match="unsupported"):
+        load_panorama(f)
+
+
+def test_list_panoramas(tmp_path, panoramas_dir):
+    assert len(list_panoramas(panoramas_dir)) == 6
+    with pytest.raises(PanoramaError, match="holds no panoramas"):
+        list_panoramas(tmp_path)
+    with pytest.raises(PanoramaError, match="not a folder"):
+        list_panoramas(tmp_path / "missing")
