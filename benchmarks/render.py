@@ -37,6 +37,7 @@ import tyro
 from eyerl.data import default_panorama, load_panorama
 from eyerl.render import (
     PYRAMID_PRESETS,
+    EquirectSampler,
     EquirectTextures,
     R_world_camera,
     direction_to_angles,
@@ -118,6 +119,13 @@ def main(cfg: Config) -> None:
         g = [gazes(rng, b, lattice) for _ in range(cfg.repeats + 1)]
         t = timeit(lambda i, g=g: sampler(textures, *g[i], out=out), cfg.repeats)
         rows.append(("cpu", f"eyerl ({'lattice' if lattice else 'continuous'} gazes)", views / t))
+    # The same maps through one batched grid_sample (the CUDA path, no loop over views): shows
+    # why the CPU path loops over OpenCV remap calls instead.
+    torch_sampler = EquirectSampler(sampler.directions, sampler.valid, backend="torch")
+    torch_sampler._caches = sampler._caches  # share the warm map cache
+    g = [gazes(rng, b, False) for _ in range(cfg.repeats + 1)]
+    t = timeit(lambda i, g=g: torch_sampler(textures, *g[i], out=out), max(2, cfg.repeats // 3))
+    rows.append(("cpu", "eyerl torch backend (one grid_sample, no loop)", views / t))
 
     # py360convert: one e2p call per view, at each crop's horizontal field of view.
     import py360convert

@@ -5,9 +5,10 @@ Two backends share the same sampling maps (``maps.py``) and texture atlas (``tex
 - ``"opencv"`` (CPU): the map arithmetic in torch, then one ``cv2.remap`` per (view, channel)
   writing straight into the float32 output. OpenCV's remap is the fastest bilinear sampler on
   CPU (``benchmarks/render.py``); the loop is over the B*V*C output planes, each a whole image.
-- ``"torch"`` (any device, the CUDA path): the whole batch at once, bilinear taps gathered from
-  the flattened atlas. Coordinates stay float32 whatever the texture dtype, so fp16 textures
-  keep sub-texel accuracy.
+- ``"torch"`` (any device, the CUDA path): the whole batch in one call. Float32 textures go
+  through one ``grid_sample`` over the atlas seen as a single tall image; half-precision
+  textures through bilinear taps gathered from the flattened atlas, with float32 coordinates
+  (a half-precision grid would be off by texels on a 4k-wide atlas).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Literal
 import cv2
 import numpy as np
 import torch
+import torch.nn.functional as F
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
@@ -149,7 +151,7 @@ def _sample_opencv(
     Xn = X.numpy()
     for b, e in enumerate(entries):
         Yn = _coords(e, shift[b], eps[b], X, Y).numpy()
-        planes = atlas[index[b]]
+        planes = atlas[:, index[b]]
         for j in range(v):
             for c in range(planes.shape[0]):
                 cv2.remap(
@@ -167,24 +169,30 @@ def _sample_torch(
     out: Tensor,
 ) -> None:
     dev = textures.device
-    A, S, DX, B, DY = (
-        torch.stack([getattr(e, f) for e in entries]) for f in ("A", "S", "DX", "B", "DY")
-    )
+    fields = ("A", "S", "DX", "B", "DY")
+    A, S, DX, B, DY = (torch.stack([getattr(e, f) for e in entries]) for f in fields)
     s = shift.to(dev, torch.float32).view(-1, 1, 1, 1)
     ep = eps.to(dev, torch.float32).view(-1, 1, 1, 1)
+    c, n, ha, wa = textures.atlas.shape
     X = A + s * S + ep * DX
-    Y = B + ep * DY
-    _, c, ha, wa = textures.atlas.shape
+    Y = B + ep * DY + index.to(dev, torch.float32).view(-1, 1, 1, 1) * ha  # row in the tall image
+    b, v, h, w = X.shape
+    if textures.atlas.dtype == torch.float32:
+        tall = textures.atlas.reshape(1, c, n * ha, wa)
+        grid = torch.stack(((X + 0.5) * (2 / wa) - 1, (Y + 0.5) * (2 / (n * ha)) - 1), -1)
+        views = F.grid_sample(
+            tall, grid.view(1, b * v * h, w, 2), align_corners=False, padding_mode="border"
+        )
+        out.copy_(views.view(c, b, v, h, w).permute(1, 2, 0, 3, 4))
+        return
     x0f, y0f = torch.floor(X), torch.floor(Y)
     fx, fy = (X - x0f).unsqueeze(2), (Y - y0f).unsqueeze(2)
-    x0 = x0f.long().clamp(0, wa - 2)
-    y0 = y0f.long().clamp(0, ha - 2)
-    base = (index.to(dev).view(-1, 1, 1, 1) * ha + y0) * wa + x0  # (B, V, h, w)
-    flat = textures.atlas.permute(1, 0, 2, 3).reshape(c, -1)  # (C, N*ha*wa)
+    base = y0f.long().clamp(0, n * ha - 2) * wa + x0f.long().clamp(0, wa - 2)  # (B, V, h, w)
+    flat = textures.atlas.reshape(c, -1)
 
     def tap(offset: int) -> Tensor:
         vals = flat[:, (base + offset).reshape(-1)]  # (C, B*V*h*w)
-        return vals.view(c, *base.shape).permute(1, 2, 0, 3, 4).to(torch.float32)
+        return vals.view(c, b, v, h, w).permute(1, 2, 0, 3, 4).to(torch.float32)
 
     top = tap(0) * (1 - fx) + tap(1) * fx
     bottom = tap(wa) * (1 - fx) + tap(wa + 1) * fx

@@ -128,7 +128,9 @@ class EquirectTextures:
 
     Attributes:
         layout: the shared :class:`AtlasLayout`.
-        atlas: (N, C, atlas_h, atlas_w) tensor of the output dtype (float32 on CPU).
+        atlas: (C, N, atlas_h, atlas_w) tensor of the output dtype (float32 on CPU). Channels
+            first, so each channel of all N panoramas is one tall plane: OpenCV reads one
+            panorama's plane as a contiguous slice, torch samples all of them in one call.
     """
 
     def __init__(self, layout: AtlasLayout, atlas: Tensor):
@@ -152,11 +154,11 @@ class EquirectTextures:
         if len(set(layouts)) != 1:
             sizes = sorted({(lay.width, lay.height) for lay in layouts})
             raise ValueError(f"EquirectTextures: all panoramas must share one size, got {sizes}")
-        atlas = torch.from_numpy(np.stack(atlases)).to(device=device or "cpu", dtype=dtype)
+        atlas = torch.from_numpy(np.stack(atlases, axis=1)).to(device=device or "cpu", dtype=dtype)
         return cls(layouts[0], atlas)
 
     def __len__(self) -> int:
-        return self.atlas.shape[0]
+        return self.atlas.shape[1]
 
     @property
     def device(self) -> torch.device:
@@ -164,7 +166,7 @@ class EquirectTextures:
 
     @property
     def channels(self) -> int:
-        return self.atlas.shape[1]
+        return self.atlas.shape[0]
 
     def to(self, device: torch.device | str) -> EquirectTextures:
         return EquirectTextures(self.layout, self.atlas.to(device))

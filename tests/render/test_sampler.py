@@ -64,6 +64,10 @@ def test_one_panorama_per_gaze(jordan_pond_small, world_map):
     views = render(both, [0.5, 0.5], [0.2, 0.2], cam)
     torch.testing.assert_close(views[0], render(jordan_pond_small, 0.5, 0.2, cam)[0])
     torch.testing.assert_close(views[1], render(other, 0.5, 0.2, cam)[0])
+    # The torch backend samples all panoramas of the batch in one call, each view its own.
+    torch.testing.assert_close(
+        render(both, [0.5, 0.5], [0.2, 0.2], cam, backend="torch"), views, atol=1e-4, rtol=0
+    )
 
 
 def test_uint8_and_float_scales(jordan_pond_small):
@@ -79,7 +83,7 @@ def test_elevation_correction_matches_exact_maps():
     rays = cam.rays()
     layout = AtlasLayout.for_size(2048, 1024)
     sampler = sampler_for(cam)
-    tex = EquirectTextures(layout, torch.zeros(1, 3, layout.atlas_height, layout.atlas_width))
+    tex = EquirectTextures(layout, torch.zeros(3, 1, layout.atlas_height, layout.atlas_width))
     cache = sampler.cache(tex)
     for el_deg in (0.2, 13.37, -41.1, 62.24):
         el = deg(el_deg)
@@ -141,3 +145,15 @@ def test_invalid_pixels_are_black(jordan_pond_small):
 def test_bad_input_gets_a_clear_error(panorama, az, el, match):
     with pytest.raises((ValueError, TypeError), match=match):
         render(panorama, az, el, PinholeCamera(60, 16))
+
+
+def test_half_precision_textures_keep_subtexel_accuracy(jordan_pond_small):
+    # The torch (CUDA) path with fp16 textures: coordinates stay float32, so only the texel
+    # values are rounded.
+    cam = PinholeCamera(30, 48)
+    az, el = torch.tensor([2.5, -0.4]), torch.tensor([0.3, -0.1])
+    ref = render(jordan_pond_small, az, el, cam)
+    half = EquirectTextures.from_images(jordan_pond_small, dtype=torch.float16)
+    out = render(half, az, el, cam)
+    assert out.dtype == torch.float16
+    assert float((out.float() - ref).abs().max()) < 2e-3
