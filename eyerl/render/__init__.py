@@ -30,6 +30,7 @@ from eyerl.render.geometry import (
 from eyerl.render.pyramid import PYRAMID_PRESETS, FovealPyramid, pyramid_from_frame
 from eyerl.render.sampler import EquirectSampler, as_numpy_image
 from eyerl.render.texture import AtlasLayout, EquirectTextures
+from eyerl.render.visibility import angle_to_target, centredness, in_view, to_camera
 
 __all__ = [
     "PYRAMID_PRESETS",
@@ -43,18 +44,22 @@ __all__ = [
     "R_world_camera",
     "RayBundle",
     "angle_between",
+    "angle_to_target",
     "angles_to_equirect",
     "as_numpy_image",
     "as_textures",
+    "centredness",
     "check_angles",
     "check_panorama",
     "direction_to_angles",
     "equirect_to_angles",
     "eye_camera",
     "gaze_direction",
+    "in_view",
     "pyramid_from_frame",
     "render",
     "render_pyramid",
     "sampler_for",
+    "to_camera",
     "wrap_angle",
 ]

@@ -165,15 +165,19 @@ class MapCache:
         idx = torch.round(e / self.step)
         return [int(i) for i in idx.tolist()], e - idx * self.step
 
+    def exact(self, elevation: float) -> MapEntry:
+        """The map at exactly ``elevation`` (rad), on the cache's device, not cached."""
+        entry = compute_entry(self.directions, self.valid, self.layout, elevation)
+        fields = (entry.A, entry.S, entry.DX, entry.B, entry.DY)
+        return MapEntry(*(t.to(self.device) for t in fields))
+
     def get(self, index: int) -> MapEntry:
+        """The cached map at grid elevation ``index * step``, computed on first use."""
         entry = self._entries.get(index)
         if entry is not None:
             self._entries.move_to_end(index)
             return entry
-        entry = compute_entry(self.directions, self.valid, self.layout, index * self.step)
-        entry = MapEntry(
-            *(t.to(self.device) for t in (entry.A, entry.S, entry.DX, entry.B, entry.DY))
-        )
+        entry = self.exact(index * self.step)
         self._entries[index] = entry
         self._bytes += entry.nbytes
         while self._bytes > self.max_bytes and len(self._entries) > 1:

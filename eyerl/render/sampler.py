@@ -87,9 +87,14 @@ class EquirectSampler:
         index: Int[Tensor, " B"] | None = None,
         *,
         out: Tensor | None = None,
+        exact: bool = False,
     ) -> Float[Tensor, "B V C h w"]:
         """Sample views for gazes (radians); ``index`` picks each gaze's panorama (default:
-        all the first one if there is one panorama, else the i-th for the i-th gaze)."""
+        all the first one if there is one panorama, else the i-th for the i-th gaze).
+
+        ``exact=True`` computes each map at its exact elevation and caches nothing: for one-off
+        views (e.g. a target view drawn at reset) that would only pollute the cache.
+        """
         b = azimuth.shape[0]
         n = len(textures)
         if index is None:
@@ -101,10 +106,14 @@ class EquirectSampler:
                 f"render: index must be ({b},) with values in [0, {n}), got {index.tolist()}"
             )
         cache = self.cache(textures)
-        bins, eps = cache.split(elevation)
+        if exact:
+            eps = torch.zeros(b, dtype=torch.float64)
+            entries = [cache.exact(e) for e in elevation.detach().cpu().tolist()]
+        else:
+            bins, eps = cache.split(elevation)
+            entries = [cache.get(i) for i in bins]
         # Azimuth shift in turns, in [0, 1): un(az) = un(0) - az / 2pi.
         shift = torch.remainder(-azimuth.detach().to("cpu", torch.float64) / (2 * math.pi), 1.0)
-        entries = [cache.get(i) for i in bins]
         backend = self.backend
         if backend == "auto":
             use_cv = textures.device.type == "cpu" and textures.atlas.dtype == torch.float32

@@ -157,3 +157,16 @@ def test_half_precision_textures_keep_subtexel_accuracy(jordan_pond_small):
     out = render(half, az, el, cam)
     assert out.dtype == torch.float16
     assert float((out.float() - ref).abs().max()) < 2e-3
+
+
+def test_exact_mode_matches_the_cached_path_and_caches_nothing(jordan_pond_small):
+    cam = PinholeCamera(45, 40)
+    sampler = sampler_for(cam)
+    tex = EquirectTextures.from_images(jordan_pond_small)
+    before = len(sampler.cache(tex))
+    az, el = torch.tensor([1.0, -2.0]), torch.tensor([deg(7.3), deg(-22.9)])
+    exact = sampler(tex, az, el, exact=True)
+    assert len(sampler.cache(tex)) == before
+    diff = (exact - sampler(tex, az, el)).abs()
+    # Equal but where a pixel's mip level flips between the exact and the grid elevation.
+    assert float((diff > 2e-3).float().mean()) < 0.01 and float(diff.mean()) < 1e-3

@@ -1,0 +1,367 @@
+"""EyeGym: the batched TorchRL environment of an eye searching real 360-degree panoramas.
+
+One env object holds B environments. Each step moves every eye by its discrete action and
+renders all B foveal pyramids in one call. Rewards are transforms (``eyerl.rewards``), added by
+:func:`eyerl.envs.make_search_env`, so training can swap them.
+
+TensorDict keys (B = batch, L = levels, R = level side):
+
+- "pyramid" (B, L, 3, R, R) float32 in [0, 1]: the eye's view, fovea first.
+- "gaze" (B, 3) unit gaze direction, world frame; "gaze_angles" (B, 2) (azimuth, elevation), rad.
+- "proprio" (B, 7) robot joints, normalised; zeros in search tasks.
+- "target_view" (B, 3, R, R): a view of the target, conditioning the policy.
+- "target_direction" (B, 3), "target_radius" (B, 1) rad: where the target is (for rewards and
+  metrics; a policy must not read them).
+- "paused" (B, 1) bool: the first ``paused_steps`` steps of an episode (the eye may search,
+  the hand is not supervised). "eye_valid" (B, 1) bool: the step counts for the eye's loss.
+- "action" (B,) int64 index into the action set; "reward", "done", "terminated", "truncated" (B, 1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from eyerl.data.objects import SceneObject, disc_sprite, load_objects, paste_sprite
+from eyerl.data.panoramas import PanoramaError, list_panoramas, load_panorama
+from eyerl.render import (
+    EquirectTextures,
+    FovealPyramid,
+    PinholeCamera,
+    gaze_direction,
+    sampler_for,
+    wrap_angle,
+)
+from eyerl.render.sampler import EquirectSampler
+
+from .actions import ACTION_SETS, EyeActionSet
+
+Task = Literal["scene_search", "object_search"]
+
+
+@dataclass(frozen=True)
+class EyeDynamics:
+    """How the eye moves. Angles in degrees (typed by people); radians inside.
+
+    Args:
+        action_set: discrete moves ("stay" + 8 directions per step size).
+        azimuth_limit_deg: |azimuth| limit; 180 lets the eye turn all the way round (wrapping).
+        elevation_limits_deg: (min, max) elevation.
+        start_azimuth_deg, start_elevation_deg: episodes start at a gaze drawn uniformly within
+            +- these of neutral (0, 0) (paper: 90 and 15).
+        continuous_start: False snaps start gazes to the smallest step's lattice, so every gaze
+            an episode visits sits on that lattice.
+    """
+
+    action_set: EyeActionSet = ACTION_SETS["paper"]
+    azimuth_limit_deg: float = 180.0
+    elevation_limits_deg: tuple[float, float] = (-60.0, 60.0)
+    start_azimuth_deg: float = 90.0
+    start_elevation_deg: float = 15.0
+    continuous_start: bool = True
+
+    def __post_init__(self) -> None:
+        lo, hi = self.elevation_limits_deg
+        if not -90 <= lo < hi <= 90:
+            raise ValueError(
+                f"EyeDynamics: need -90 <= min < max <= 90 elevation, got {self.elevation_limits_deg}"
+            )
+        if not 0 < self.azimuth_limit_deg <= 180:
+            raise ValueError(
+                f"EyeDynamics: azimuth_limit_deg must lie in (0, 180], got {self.azimuth_limit_deg}"
+            )
+
+
+@dataclass(frozen=True)
+class EyeGymConfig:
+    """Everything an EyeGym needs besides its panoramas.
+
+    Args:
+        task: "scene_search" (target = a random view of the same panorama, FOV drawn from
+            ``target_fov_deg``) or "object_search" (target = a named object from a sidecar, or a
+            pasted sprite when the panorama has none).
+        pyramid: the eye's foveal pyramid (camera and crops).
+        dynamics: eye motion.
+        episode_steps: steps per episode; done (truncated) after the last.
+        paused_steps: initial steps flagged "paused".
+        panorama_width: working resolution (height = width / 2) panoramas are resized to.
+        target_fov_deg: scene-search target FOV range (paper: 10 to 65).
+        sprite_radius_deg: angular radius range of pasted objects.
+        pasted_per_panorama: how many sprite placements are baked per panorama (a pool drawn
+            from at each reset; each costs one prepared texture in memory).
+    """
+
+    task: Task = "scene_search"
+    pyramid: FovealPyramid = field(default_factory=FovealPyramid)
+    dynamics: EyeDynamics = field(default_factory=EyeDynamics)
+    episode_steps: int = 130
+    paused_steps: int = 0
+    panorama_width: int = 2048
+    target_fov_deg: tuple[float, float] = (10.0, 65.0)
+    sprite_radius_deg: tuple[float, float] = (4.0, 8.0)
+    pasted_per_panorama: int = 4
+
+    def __post_init__(self) -> None:
+        if self.episode_steps < 1 or not 0 <= self.paused_steps < self.episode_steps:
+            raise ValueError(
+                f"EyeGymConfig: need episode_steps >= 1 and 0 <= paused_steps < episode_steps, got {self}"
+            )
+        if self.panorama_width < 16 or self.panorama_width % 2:
+            raise ValueError(
+                f"EyeGymConfig: panorama_width must be even and >= 16, got {self.panorama_width}"
+            )
+        lo, hi = self.target_fov_deg
+        if not 0 < lo <= hi < 180:
+            raise ValueError(
+                f"EyeGymConfig: target_fov_deg must satisfy 0 < min <= max < 180, got {self.target_fov_deg}"
+            )
+
+
+def resolve_panoramas(panoramas: str | Path | Sequence[str | Path]) -> list[Path]:
+    """A folder or a list of files -> the panorama files, checked to exist."""
+    if isinstance(panoramas, (str, Path)):
+        p = Path(panoramas)
+        return list_panoramas(p) if p.is_dir() else [p]
+    files = [Path(p) for p in panoramas]
+    if not files:
+        raise PanoramaError("no panoramas given")
+    return files
+
+
+class EyeGym(EnvBase):
+    """Batched eye-search environment; see the module docstring for keys and shapes.
+
+    Args:
+        panoramas: a folder of equirect images or a list of files.
+        config: the :class:`EyeGymConfig`.
+        batch_size: number of environments B.
+        device: where observations live and rendering runs.
+        seed: seeds the env's generator (``set_seed`` re-seeds).
+    """
+
+    def __init__(
+        self,
+        panoramas: str | Path | Sequence[str | Path],
+        config: EyeGymConfig | None = None,
+        *,
+        batch_size: int = 16,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+    ):
+        super().__init__(batch_size=torch.Size([batch_size]), device=device)
+        self.config = cfg = config or EyeGymConfig()
+        self.files = resolve_panoramas(panoramas)
+        size = (cfg.panorama_width, cfg.panorama_width // 2)
+        images = [load_panorama(f, size=size) for f in self.files]
+        self.rng = torch.Generator().manual_seed(seed)
+        self._objects: list[list[SceneObject]] = []  # per texture
+        self._texture_panorama: list[int] = []  # texture -> source panorama
+        if cfg.task == "object_search":
+            images = self._object_textures(images)
+        else:
+            self._texture_panorama = list(range(len(images)))
+        self.textures = EquirectTextures.from_images(images, device=self.device)
+        self.sampler: EquirectSampler = sampler_for(cfg.pyramid)
+        self.deltas = cfg.dynamics.action_set.deltas(device="cpu", dtype=torch.float64)
+        self._make_specs()
+        self._state = self._empty_state()
+
+    # -- targets ---------------------------------------------------------------------------
+
+    def _object_textures(self, images: list[Tensor]) -> list[Tensor]:
+        """One texture per annotated panorama; a pool of pasted-sprite variants for the rest."""
+        cfg, out = self.config, []
+        sprite = disc_sprite()
+        lo, hi = cfg.dynamics.elevation_limits_deg
+        for i, (path, image) in enumerate(zip(self.files, images, strict=True)):
+            objects = load_objects(path)
+            if objects:
+                out.append(image)
+                self._objects.append(objects)
+                self._texture_panorama.append(i)
+                continue
+            for _ in range(cfg.pasted_per_panorama):
+                u = torch.rand(3, generator=self.rng, dtype=torch.float64).tolist()
+                radius = math.radians(
+                    cfg.sprite_radius_deg[0]
+                    + u[2] * (cfg.sprite_radius_deg[1] - cfg.sprite_radius_deg[0])
+                )
+                el_max = math.radians(min(hi, 45.0)) - radius
+                el_min = math.radians(max(lo, -45.0)) + radius
+                obj = SceneObject(
+                    "sprite", math.pi * (2 * u[0] - 1), el_min + u[1] * (el_max - el_min), radius
+                )
+                out.append(paste_sprite(image, sprite, obj))
+                self._objects.append([obj])
+                self._texture_panorama.append(i)
+        return out
+
+    def _target_views(
+        self, rows: Tensor, direction_angles: Tensor, fov: Tensor, tex_index: Tensor
+    ) -> Tensor:
+        """Render each reset row's target view (a pinhole of its own FOV): reset-time work, one
+        exact render per row since every row has its own camera."""
+        r = self.config.pyramid.resolution
+        views = torch.zeros(len(rows), 3, r, r, device=self.device)
+        for k in range(len(rows)):
+            cam = PinholeCamera(float(fov[k]), r)
+            sampler = sampler_for(cam)
+            az, el = direction_angles[k : k + 1, 0], direction_angles[k : k + 1, 1]
+            views[k] = sampler(self.textures, az, el, tex_index[k : k + 1], exact=True)[0, 0]
+        return views
+
+    def _draw_targets(self, n: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(texture index (n,), target angles (n, 2), radius (n,), target-view FOV deg (n,))."""
+        cfg = self.config
+        lo, hi = (math.radians(x) for x in cfg.dynamics.elevation_limits_deg)
+        if cfg.task == "scene_search":
+            tex = torch.randint(len(self.textures), (n,), generator=self.rng)
+            u = torch.rand(n, 3, generator=self.rng, dtype=torch.float64)
+            fmin, fmax = cfg.target_fov_deg
+            fov = fmin + u[:, 2] * (fmax - fmin)
+            az = math.pi * (2 * u[:, 0] - 1)
+            el = lo + u[:, 1] * (hi - lo)
+            return tex, torch.stack((az, el), -1), torch.deg2rad(fov) / 2, fov
+        tex = torch.randint(len(self.textures), (n,), generator=self.rng)
+        picks = [
+            self._objects[int(t)][
+                int(torch.randint(len(self._objects[int(t)]), (1,), generator=self.rng))
+            ]
+            for t in tex
+        ]
+        angles = torch.tensor([(o.azimuth, o.elevation) for o in picks], dtype=torch.float64)
+        radius = torch.tensor([o.radius for o in picks], dtype=torch.float64)
+        fov = torch.rad2deg(4 * radius).clamp(10.0, 90.0)
+        return tex, angles, radius, fov
+
+    # -- specs and state -------------------------------------------------------------------
+
+    def _make_specs(self) -> None:
+        b, cfg = self.batch_size, self.config
+        nl, r = cfg.pyramid.levels, cfg.pyramid.resolution
+        bool_spec = Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device)
+        self.observation_spec = Composite(
+            pyramid=Bounded(0.0, 1.0, shape=(*b, nl, 3, r, r), dtype=torch.float32, device=self.device),
+            gaze=Bounded(-1.0, 1.0, shape=(*b, 3), dtype=torch.float32, device=self.device),
+            gaze_angles=Bounded(
+                torch.tensor([-math.pi, -math.pi / 2]).expand(*b, 2),
+                torch.tensor([math.pi, math.pi / 2]).expand(*b, 2),
+                shape=(*b, 2), dtype=torch.float32, device=self.device,
+            ),
+            proprio=Unbounded(shape=(*b, 7), dtype=torch.float32, device=self.device),
+            target_view=Bounded(0.0, 1.0, shape=(*b, 3, r, r), dtype=torch.float32, device=self.device),
+            target_direction=Bounded(-1.0, 1.0, shape=(*b, 3), dtype=torch.float32, device=self.device),
+            target_radius=Bounded(0.0, math.pi, shape=(*b, 1), dtype=torch.float32, device=self.device),
+            paused=bool_spec.clone(),
+            eye_valid=bool_spec.clone(),
+            shape=b, device=self.device,
+        )  # fmt: skip
+        self.action_spec = Categorical(cfg.dynamics.action_set.n, shape=b, device=self.device)
+        self.reward_spec = Unbounded(shape=(*b, 1), dtype=torch.float32, device=self.device)
+        self.done_spec = Composite(
+            done=bool_spec.clone(),
+            terminated=bool_spec.clone(),
+            truncated=bool_spec.clone(),
+            shape=b,
+            device=self.device,
+        )
+
+    def _empty_state(self) -> dict[str, Tensor]:
+        n, r = self.batch_size[0], self.config.pyramid.resolution
+        return {
+            "azimuth": torch.zeros(n, dtype=torch.float64),
+            "elevation": torch.zeros(n, dtype=torch.float64),
+            "step": torch.zeros(n, dtype=torch.long),
+            "texture": torch.zeros(n, dtype=torch.long),
+            "target_angles": torch.zeros(n, 2, dtype=torch.float64),
+            "target_radius": torch.zeros(n, dtype=torch.float64),
+            "target_view": torch.zeros(n, 3, r, r, device=self.device),
+        }
+
+    def _clamp_gaze(self, az: Tensor, el: Tensor) -> tuple[Tensor, Tensor]:
+        dyn = self.config.dynamics
+        lim = math.radians(dyn.azimuth_limit_deg)
+        az = wrap_angle(az) if dyn.azimuth_limit_deg >= 180 else az.clamp(-lim, lim)
+        lo, hi = (math.radians(x) for x in dyn.elevation_limits_deg)
+        return az, el.clamp(lo, hi)
+
+    def _observe(self, done: Tensor) -> TensorDict:
+        s, dev = self._state, self.device
+        pyramid = self.sampler(self.textures, s["azimuth"], s["elevation"], s["texture"])
+        angles = torch.stack((s["azimuth"], s["elevation"]), -1)
+        target = s["target_angles"]
+        paused = (s["step"] < self.config.paused_steps).unsqueeze(-1)
+        return TensorDict(
+            {
+                "pyramid": pyramid,
+                "gaze": gaze_direction(s["azimuth"], s["elevation"]).float().to(dev),
+                "gaze_angles": angles.float().to(dev),
+                "proprio": torch.zeros(*self.batch_size, 7, device=dev),
+                "target_view": s["target_view"],
+                "target_direction": gaze_direction(target[:, 0], target[:, 1]).float().to(dev),
+                "target_radius": s["target_radius"].float().unsqueeze(-1).to(dev),
+                "paused": paused.to(dev),
+                "eye_valid": torch.ones(*self.batch_size, 1, dtype=torch.bool, device=dev),
+                "done": done.to(dev),
+                "terminated": torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=dev),
+                "truncated": done.to(dev),
+            },
+            batch_size=self.batch_size,
+            device=dev,
+        )
+
+    # -- EnvBase ---------------------------------------------------------------------------
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        n = self.batch_size[0]
+        mask = torch.ones(n, dtype=torch.bool)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(n).cpu()
+        rows = torch.nonzero(mask).squeeze(-1)
+        if len(rows):
+            s, dyn = self._state, self.config.dynamics
+            tex, angles, radius, fov = self._draw_targets(len(rows))
+            u = torch.rand(len(rows), 2, generator=self.rng, dtype=torch.float64) * 2 - 1
+            az = u[:, 0] * math.radians(dyn.start_azimuth_deg)
+            el = u[:, 1] * math.radians(dyn.start_elevation_deg)
+            if not dyn.continuous_start:
+                step = math.radians(min(dyn.action_set.steps_deg))
+                az, el = torch.round(az / step) * step, torch.round(el / step) * step
+            az, el = self._clamp_gaze(az, el)
+            s["azimuth"][rows], s["elevation"][rows] = az, el
+            s["step"][rows] = 0
+            s["texture"][rows] = tex
+            s["target_angles"][rows] = angles
+            s["target_radius"][rows] = radius
+            s["target_view"][rows.to(self.device)] = self._target_views(rows, angles, fov, tex)
+        return self._observe(torch.zeros(n, 1, dtype=torch.bool))
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        s = self._state
+        action = tensordict["action"].reshape(-1).cpu()
+        delta = self.deltas[action]
+        s["azimuth"], s["elevation"] = self._clamp_gaze(
+            s["azimuth"] + delta[:, 0], s["elevation"] + delta[:, 1]
+        )
+        s["step"] += 1
+        done = (s["step"] >= self.config.episode_steps).unsqueeze(-1)
+        out = self._observe(done)
+        out["reward"] = torch.zeros(*self.batch_size, 1, device=self.device)
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.rng.manual_seed(0 if seed is None else seed)
+
+    @property
+    def panorama_of_texture(self) -> list[int]:
+        """Source panorama (index into ``files``) of each prepared texture."""
+        return list(self._texture_panorama)

@@ -1,0 +1,57 @@
+"""Search rewards: how well the eye looks at its target.
+
+Both read the env's "gaze_angles" (B, 2) and "target_direction" (B, 3) after each step and write
+"reward" (B, 1). They need no network and run batched on the env's device.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import Transform
+
+from eyerl.render.cameras import Camera
+from eyerl.render.visibility import angle_to_target, centredness
+
+
+class TruncatedDistanceReward(Transform):
+    """The paper's reward: 0 while the target is outside the view, rising linearly in angle to
+    1 when it is centred.
+
+    Args:
+        camera: the eye camera.
+        crop_px: side (eye pixels) of the centred crop counted as "the view"; None for the full
+            sensor. The paper counts the eye's full view (the widest pyramid level).
+    """
+
+    def __init__(self, camera: Camera, crop_px: float | None = None):
+        super().__init__(in_keys=["gaze_angles", "target_direction"], out_keys=["reward"])
+        self.camera = camera
+        self.crop_px = crop_px
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        angles = next_tensordict["gaze_angles"]
+        target = next_tensordict["target_direction"]
+        r = centredness(target, angles[..., 0], angles[..., 1], self.camera, self.crop_px)
+        next_tensordict["reward"] = r.to(torch.float32).unsqueeze(-1)
+        return next_tensordict
+
+
+class AngleReward(Transform):
+    """The released code's reward: clamp(1 - angle / max_angle, 0, 1), max_angle = 50 deg."""
+
+    def __init__(self, max_angle_deg: float = 50.0):
+        super().__init__(in_keys=["gaze_angles", "target_direction"], out_keys=["reward"])
+        if max_angle_deg <= 0:
+            raise ValueError(f"AngleReward: max_angle_deg must be positive, got {max_angle_deg}")
+        self.max_angle = math.radians(max_angle_deg)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        angles = next_tensordict["gaze_angles"]
+        theta = angle_to_target(next_tensordict["target_direction"], angles[..., 0], angles[..., 1])
+        next_tensordict["reward"] = (
+            (1 - theta / self.max_angle).clamp(0, 1).to(torch.float32).unsqueeze(-1)
+        )
+        return next_tensordict
