@@ -132,14 +132,24 @@ class EquirectSampler:
         return out
 
 
-def _coords(e: MapEntry, s: float, eps: float, X: Tensor, Y: Tensor) -> Tensor:
-    """X = A + s S + eps DX written into X; returns Y = B + eps DY (written into Y, or B itself
-    when the gaze sits on the cached elevation)."""
-    torch.add(e.A, e.S, alpha=s, out=X)
+def _coords_opencv(e: MapEntry, s: float, eps: float, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """X = A + s S + eps DX written into X (V*h, w); returns Y = B + eps DY (written into Y, or
+    B itself when the gaze sits on the cached elevation).
+
+    OpenCV does the arithmetic so that the whole CPU path runs in OpenCV's thread pool: torch
+    ops here would leave torch's OpenMP workers spinning and competing with every following
+    remap for the same cores (measured: a third slower).
+    """
+    flat = X.shape
+
+    def f(t: Tensor) -> np.ndarray:
+        return t.numpy().reshape(flat)
+
+    cv2.scaleAdd(f(e.S), s, f(e.A), dst=X)
     if abs(eps) < 1e-9:
-        return e.B
-    X.add_(e.DX, alpha=eps)
-    return torch.add(e.B, e.DY, alpha=eps, out=Y)
+        return f(e.B)
+    cv2.scaleAdd(f(e.DX), eps, X, dst=X)
+    return cv2.scaleAdd(f(e.DY), eps, f(e.B), dst=Y)
 
 
 def _sample_opencv(
@@ -155,16 +165,16 @@ def _sample_opencv(
     atlas = textures.atlas.numpy()
     out_np = out.numpy()
     v, h, w = entries[0].A.shape
-    X = torch.empty((v, h, w), dtype=torch.float32)
-    Y = torch.empty((v, h, w), dtype=torch.float32)
-    Xn = X.numpy()
+    X = np.empty((v * h, w), np.float32)
+    Y = np.empty((v * h, w), np.float32)
+    Xv = X.reshape(v, h, w)
     for b, e in enumerate(entries):
-        Yn = _coords(e, shift[b], eps[b], X, Y).numpy()
+        Yv = _coords_opencv(e, shift[b], eps[b], X, Y).reshape(v, h, w)
         planes = atlas[:, index[b]]
         for j in range(v):
             for c in range(planes.shape[0]):
                 cv2.remap(
-                    planes[c], Xn[j], Yn[j], cv2.INTER_LINEAR,
+                    planes[c], Xv[j], Yv[j], cv2.INTER_LINEAR,
                     dst=out_np[b, j, c], borderMode=cv2.BORDER_REPLICATE,
                 )  # fmt: skip
 
