@@ -33,6 +33,7 @@ from torchrl.envs import EnvBase
 
 from eyerl.data.objects import SceneObject, disc_sprite, load_objects, paste_sprite
 from eyerl.data.panoramas import PanoramaError, list_panoramas, load_panorama
+from eyerl.memory import reuse_freed_memory
 from eyerl.render import (
     EquirectTextures,
     FovealPyramid,
@@ -159,6 +160,8 @@ class EyeGym(EnvBase):
     ):
         super().__init__(batch_size=torch.Size([batch_size]), device=device)
         self.config = cfg = config or EyeGymConfig()
+        if self.device.type == "cpu":
+            reuse_freed_memory()  # observations are tens of MB per step: avoid re-faulting them
         self.files = resolve_panoramas(panoramas)
         size = (cfg.panorama_width, cfg.panorama_width // 2)
         images = [load_panorama(f, size=size) for f in self.files]

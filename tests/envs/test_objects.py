@@ -1,0 +1,61 @@
+"""Pasted objects land where their annotation says, on a real panorama."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from eyerl.envs import make_search_env
+
+from eyerl.data import load_panorama
+from eyerl.data.objects import SceneObject, disc_sprite, paste_sprite
+from eyerl.render import FovealPyramid, PinholeCamera, render
+
+
+def red_centroid(view: torch.Tensor) -> tuple[float, float, int]:
+    """Centroid (x, y) in pixels of the sprite's red disc, and its pixel count."""
+    r, g, b = view
+    red = (r > 0.6) & (g < 0.25) & (b < 0.25)
+    ys, xs = torch.nonzero(red, as_tuple=True)
+    return float(xs.float().mean()), float(ys.float().mean()), int(red.sum())
+
+
+def test_pasted_sprite_renders_centred_toward_its_annotation(panoramas_dir):
+    pano = load_panorama(panoramas_dir / "jordan_pond_4096x2048.jpg", size=(2048, 1024))
+    for az_deg, el_deg in [(30.0, 10.0), (-170.0, -25.0), (179.5, 0.0), (80.0, 50.0)]:
+        obj = SceneObject("disc", math.radians(az_deg), math.radians(el_deg), math.radians(6.0))
+        pasted = paste_sprite(pano, disc_sprite(), obj)
+        view = render(pasted, obj.azimuth, obj.elevation, PinholeCamera(30.0, 128))[0]
+        x, y, n = red_centroid(view)
+        assert n > 500, (az_deg, el_deg, n)
+        assert abs(x - 63.5) < 1.0 and abs(y - 63.5) < 1.0, (az_deg, el_deg, x, y)
+        # Elsewhere the panorama is untouched.
+        away = render(pasted, obj.azimuth + math.pi, 0.0, PinholeCamera(30.0, 64))
+        torch.testing.assert_close(
+            away, render(pano, obj.azimuth + math.pi, 0.0, PinholeCamera(30.0, 64))
+        )
+
+
+def test_object_search_targets_are_the_pasted_sprites(panoramas_dir):
+    env = make_search_env(
+        [panoramas_dir / "jordan_pond_4096x2048.jpg"],
+        batch_size=4,
+        task="object_search",
+        panorama_width=1024,
+        pyramid=FovealPyramid(levels=2, resolution=32, fovea_px=480.0),
+        pasted_per_panorama=3,
+    )
+    td = env.reset()
+    base = env.base_env
+    d = td["target_direction"].double()
+    az, el = torch.atan2(d[:, 1], d[:, 0]), torch.asin(d[:, 2].clamp(-1, 1))
+    tex = base._state["texture"]
+    for i in range(4):
+        one = type(base.textures)(
+            base.textures.layout, base.textures.atlas[:, int(tex[i]) : int(tex[i]) + 1]
+        )
+        view = render(one, az[i : i + 1], el[i : i + 1], PinholeCamera(30.0, 96))[0]
+        x, y, n = red_centroid(view)
+        assert n > 100 and abs(x - 47.5) < 1.5 and abs(y - 47.5) < 1.5, (i, x, y, n)
+    radius = torch.rad2deg(td["target_radius"])
+    assert bool(((radius >= 4.0 - 1e-4) & (radius <= 8.0 + 1e-4)).all())
