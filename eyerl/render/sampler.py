@@ -116,12 +116,16 @@ class EquirectSampler:
         shift = torch.remainder(-azimuth.detach().to("cpu", torch.float64) / (2 * math.pi), 1.0)
         backend = self.backend
         if backend == "auto":
-            use_cv = textures.device.type == "cpu" and textures.atlas.dtype == torch.float32
+            use_cv = textures.device.type == "cpu" and textures.atlas.dtype in (
+                torch.float32,
+                torch.uint8,
+            )
             backend = "opencv" if use_cv else "torch"
         h, w = self.shape
         shape = (b, self.views, textures.channels, h, w)
         if out is None:
-            out = torch.empty(shape, dtype=textures.atlas.dtype, device=textures.device)
+            dtype = torch.float32 if textures.atlas.dtype == torch.uint8 else textures.atlas.dtype
+            out = torch.empty(shape, dtype=dtype, device=textures.device)
         elif tuple(out.shape) != shape:
             raise ValueError(f"render: out must have shape {shape}, got {tuple(out.shape)}")
         idx = [int(i) for i in index.tolist()]
@@ -163,7 +167,8 @@ def _sample_opencv(
     if not out.is_contiguous():
         raise ValueError("render: the opencv backend needs a contiguous output")
     atlas = textures.atlas.numpy()
-    out_np = out.numpy()
+    # uint8 texels are sampled into a uint8 scratch and scaled once at the end.
+    out_np = out.numpy() if atlas.dtype == out.numpy().dtype else np.empty(out.shape, atlas.dtype)
     v, h, w = entries[0].A.shape
     X = np.empty((v * h, w), np.float32)
     Y = np.empty((v * h, w), np.float32)
@@ -177,6 +182,8 @@ def _sample_opencv(
                     planes[c], Xv[j], Yv[j], cv2.INTER_LINEAR,
                     dst=out_np[b, j, c], borderMode=cv2.BORDER_REPLICATE,
                 )  # fmt: skip
+    if out_np.dtype == np.uint8:
+        np.multiply(out_np, np.float32(1 / 255), out=out.numpy())
 
 
 def _sample_torch(
@@ -215,7 +222,8 @@ def _sample_torch(
 
     top = tap(0) * (1 - fx) + tap(1) * fx
     bottom = tap(wa) * (1 - fx) + tap(wa + 1) * fx
-    out.copy_(top * (1 - fy) + bottom * fy)
+    scale = 1 / 255 if textures.atlas.dtype == torch.uint8 else 1.0
+    out.copy_((top * (1 - fy) + bottom * fy) * scale)
 
 
 def as_numpy_image(view: Tensor) -> np.ndarray:

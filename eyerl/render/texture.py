@@ -97,12 +97,21 @@ def _as_hwc_float(image: Tensor) -> np.ndarray:
     return np.ascontiguousarray(out)
 
 
-def build_atlas(image: Float[Tensor, "C H W"]) -> tuple[AtlasLayout, np.ndarray]:
-    """Pack the mip pyramid of one (C, H, W) panorama into a (C, atlas_h, atlas_w) float32 array."""
+def build_atlas(
+    image: Float[Tensor, "C H W"], *, keep_uint8: bool = False
+) -> tuple[AtlasLayout, np.ndarray]:
+    """Pack the mip pyramid of one (C, H, W) panorama into a (C, atlas_h, atlas_w) array:
+    float32 in the output scale, or, with ``keep_uint8`` and a uint8 image, uint8 (4x smaller,
+    for large frame caches; the sampler scales it to [0, 1])."""
     c, h, w = image.shape
     layout = AtlasLayout.for_size(w, h)
-    base = _as_hwc_float(image)
-    atlas = np.zeros((c, layout.atlas_height, layout.atlas_width), np.float32)
+    if keep_uint8:
+        if image.dtype != torch.uint8:
+            raise ValueError(f"build_atlas: keep_uint8 needs a uint8 image, got {image.dtype}")
+        base = np.ascontiguousarray(image.detach().cpu().permute(1, 2, 0).numpy())
+    else:
+        base = _as_hwc_float(image)
+    atlas = np.zeros((c, layout.atlas_height, layout.atlas_width), base.dtype)
     m = layout.margin
     for lvl in layout.levels:
         img = (
@@ -145,12 +154,17 @@ class EquirectTextures:
         device: torch.device | str | None = None,
         dtype: torch.dtype = torch.float32,
     ) -> EquirectTextures:
-        """Prepare (C, H, W) or (N, C, H, W) panoramas: uint8 becomes [0, 1], floats keep their scale."""
+        """Prepare (C, H, W) or (N, C, H, W) panoramas: uint8 becomes [0, 1], floats keep their scale.
+
+        ``dtype=torch.uint8`` keeps uint8 images as uint8 texels (4x less memory, e.g. for video
+        frame caches); rendering still returns float32 in [0, 1].
+        """
         if isinstance(images, Tensor):
             images = list(images) if images.ndim == 4 else [images]
         if not images:
             raise ValueError("EquirectTextures: no panoramas given")
-        layouts, atlases = zip(*(build_atlas(im) for im in images), strict=True)
+        keep = dtype == torch.uint8
+        layouts, atlases = zip(*(build_atlas(im, keep_uint8=keep) for im in images), strict=True)
         if len(set(layouts)) != 1:
             sizes = sorted({(lay.width, lay.height) for lay in layouts})
             raise ValueError(f"EquirectTextures: all panoramas must share one size, got {sizes}")

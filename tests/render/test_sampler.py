@@ -170,3 +170,16 @@ def test_exact_mode_matches_the_cached_path_and_caches_nothing(jordan_pond_small
     diff = (exact - sampler(tex, az, el)).abs()
     # Equal but where a pixel's mip level flips between the exact and the grid elevation.
     assert float((diff > 2e-3).float().mean()) < 0.01 and float(diff.mean()) < 1e-3
+
+
+@pytest.mark.parametrize("backend", ["opencv", "torch"])
+def test_uint8_textures_render_like_float_ones(jordan_pond_small, backend):
+    cam = PinholeCamera(50, (64, 48))
+    az, el = torch.tensor([0.4, 3.0]), torch.tensor([0.1, -0.7])
+    ref = render(jordan_pond_small, az, el, cam)
+    small = EquirectTextures.from_images(jordan_pond_small, dtype=torch.uint8)
+    assert small.atlas.dtype == torch.uint8
+    out = render(small, az, el, cam, backend=backend)
+    assert out.dtype == torch.float32
+    # Mip levels rounded to 8 bits and (OpenCV) 8-bit bilinear results: within 2 grey levels.
+    assert float((out - ref).abs().max()) < 2.5 / 255
