@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from eyerl.hardware.arm import ArmBackend, FakeArm
 from eyerl.hardware.follower import (
     ChunkFollower,

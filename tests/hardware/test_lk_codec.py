@@ -9,6 +9,7 @@ from typing import Any
 import can
 import pytest
 import serial
+
 from eyerl.hardware.codec import (
     Ack,
     AngleReading,

@@ -11,6 +11,7 @@ from typing import Any
 import can
 import pytest
 import serial
+
 from eyerl.hardware.codec import (
     ChecksumError,
     CommandKind,

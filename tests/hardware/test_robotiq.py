@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 
 import pytest
+
 from eyerl.hardware.fake_robotiq import FakeGripperConfig, FakeRobotiqServer
 from eyerl.hardware.robotiq import RobotiqError, RobotiqGripper
 

@@ -14,6 +14,7 @@ import uuid
 import can
 import pytest
 from can.typechecking import CanFilter
+
 from eyerl.hardware.codec import (
     Ack,
     AngleReading,

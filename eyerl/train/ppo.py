@@ -1,0 +1,151 @@
+"""PPO for the eye, from torchrl's parts: GAE, ClipPPOLoss, a replay buffer of whole episodes.
+
+The learner takes one collected batch of whole, aligned episodes ([B, T], as a ``Collector``
+with ``frames_per_batch = B x episode length`` returns them), computes advantages once, then
+runs ``epochs`` passes of minibatches of whole episodes ([k, T]: windowed attention needs the
+episode's past), with one AdamW optimiser on a cosine schedule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers import SamplerWithoutReplacement
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (defaults: the released code's AVP settings).
+
+    Args:
+        gamma, lmbda: discount and GAE lambda.
+        clip_epsilon: PPO ratio clip.
+        entropy_coeff: entropy bonus weight (released AVP 0.02; paper BC-RL 0.01).
+        critic_coeff: value-loss weight.
+        epochs: passes over each batch.
+        minibatch_episodes: whole episodes per minibatch.
+        lr: AdamW learning rate, decayed by a cosine to ``lr * final_lr_ratio``.
+        betas, weight_decay: AdamW settings (paper: beta2 = 0.95).
+        max_grad_norm: gradient-norm clip.
+        normalize_advantage: normalise advantages per minibatch.
+        loss_mask_key: optional bool key (e.g. "eye_valid") that masks steps out of the losses.
+    """
+
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 0.02
+    critic_coeff: float = 0.5
+    epochs: int = 10
+    minibatch_episodes: int = 4
+    lr: float = 1e-4
+    final_lr_ratio: float = 0.1
+    betas: tuple[float, float] = (0.9, 0.95)
+    weight_decay: float = 0.0
+    max_grad_norm: float = 1.0
+    normalize_advantage: bool = True
+    loss_mask_key: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.minibatch_episodes < 1:
+            raise ValueError(f"PPOConfig: epochs and minibatch_episodes must be >= 1, got {self}")
+        if not 0 < self.final_lr_ratio <= 1:
+            raise ValueError(
+                f"PPOConfig: final_lr_ratio must lie in (0, 1], got {self.final_lr_ratio}"
+            )
+
+
+class PPOLearner:
+    """One optimiser, one loss, one schedule: ``update(batch)`` per collected batch.
+
+    Args:
+        actor: a probabilistic actor writing "action" and "action_log_prob".
+        critic: a value module writing "state_value".
+        config: :class:`PPOConfig`.
+        total_iterations: length of the cosine schedule, in ``update`` calls.
+    """
+
+    def __init__(
+        self,
+        actor: TensorDictModule,
+        critic: TensorDictModule,
+        config: PPOConfig,
+        total_iterations: int,
+    ):
+        self.config = cfg = config
+        self.loss = ClipPPOLoss(
+            actor,
+            critic,
+            clip_epsilon=cfg.clip_epsilon,
+            entropy_coeff=cfg.entropy_coeff,
+            critic_coeff=cfg.critic_coeff,
+            normalize_advantage=cfg.normalize_advantage,
+        )
+        if cfg.loss_mask_key is not None:
+            self.loss.loss_mask_key = cfg.loss_mask_key  # type: ignore[attr-defined]
+        # One critic call over [B, T + 1] (no vmap: it does not mix with FlexAttention).
+        self.advantage = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, shifted=True)
+        params = [p for p in self.loss.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.AdamW(
+            params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay
+        )
+        self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+            self.optimizer, T_max=max(1, total_iterations), eta_min=cfg.lr * cfg.final_lr_ratio
+        )
+        self._params = params
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """PPO on a [B, T] batch of whole episodes; returns mean losses and diagnostics."""
+        cfg = self.config
+        if batch.ndim != 2:
+            raise ValueError(
+                f"PPOLearner.update: expected a [B, T] batch, got batch_size {tuple(batch.batch_size)}"
+            )
+        with torch.no_grad():
+            self.advantage(batch)
+        n = batch.shape[0]
+        buffer = ReplayBuffer(
+            storage=LazyTensorStorage(n, ndim=1, device=batch.device or "cpu"),
+            sampler=SamplerWithoutReplacement(drop_last=False),
+            batch_size=min(cfg.minibatch_episodes, n),
+        )
+        buffer.extend(batch)
+        sums: dict[str, float] = {}
+        steps = 0
+        for _ in range(cfg.epochs):
+            for minibatch in buffer:
+                losses = self.loss(minibatch)
+                total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+                self.optimizer.zero_grad(set_to_none=True)
+                total.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(self._params, cfg.max_grad_norm)
+                self.optimizer.step()
+                for key in (
+                    "loss_objective",
+                    "loss_critic",
+                    "loss_entropy",
+                    "entropy",
+                    "clip_fraction",
+                    "kl_approx",
+                ):
+                    if key in losses.keys():
+                        sums[key] = sums.get(key, 0.0) + float(losses[key].detach().mean())
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+                steps += 1
+        self.scheduler.step()
+        metrics = {k: v / max(steps, 1) for k, v in sums.items()}
+        metrics["lr"] = self.optimizer.param_groups[0]["lr"]
+        return metrics
+
+    def state_dict(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])

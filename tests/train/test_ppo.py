@@ -1,0 +1,115 @@
+"""PPO on EyeGym with torchrl's collector: it updates, and resuming is exact."""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.modules import ProbabilisticActor, ValueOperator
+
+from eyerl.envs import make_search_env
+from eyerl.render import FovealPyramid
+from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
+from eyerl.train.checkpoint import restore, rotation
+
+PYR = FovealPyramid(levels=2, resolution=16, fovea_px=480.0)
+STEPS, B = 8, 2
+
+
+class Features(nn.Module):
+    def __init__(self, out: int):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(2 * 3 * 16 + 3 * 16 + 3, 32), nn.Tanh(), nn.Linear(32, out)
+        )
+
+    def forward(self, pyramid, target_view, gaze):
+        lead = gaze.shape[:-1]
+        p = nn.functional.avg_pool2d(pyramid.reshape(-1, 6, 16, 16), 4).reshape(*lead, -1)
+        t = nn.functional.avg_pool2d(target_view.reshape(-1, 3, 16, 16), 4).reshape(*lead, -1)
+        return self.net(torch.cat((p, t, gaze), -1))
+
+
+def build(panoramas_dir, seed=0):
+    torch.manual_seed(seed)
+    env = make_search_env(
+        [panoramas_dir / "earth_blue_marble_1024x512.jpg"],
+        batch_size=B,
+        panorama_width=256,
+        pyramid=PYR,
+        episode_steps=STEPS,
+        seed=seed,
+    )
+    keys = ["pyramid", "target_view", "gaze"]
+    actor = ProbabilisticActor(
+        TensorDictModule(Features(9), in_keys=keys, out_keys=["logits"]),
+        in_keys=["logits"],
+        distribution_class=torch.distributions.Categorical,
+        return_log_prob=True,
+        spec=env.action_spec,
+    )
+    critic = ValueOperator(Features(1), in_keys=keys)
+    collector = Collector(
+        env, actor, frames_per_batch=B * STEPS, total_frames=-1, reset_at_each_iter=True
+    )
+    learner = PPOLearner(
+        actor, critic, PPOConfig(epochs=2, minibatch_episodes=1, lr=1e-2), total_iterations=4
+    )
+    return env, actor, critic, collector, learner
+
+
+def train(collector, learner, iterations):
+    it = iter(collector)
+    return [learner.update(next(it)) for _ in range(iterations)]
+
+
+def params(*modules):
+    return torch.cat([p.detach().flatten() for m in modules for p in m.parameters()])
+
+
+def test_ppo_updates_the_policy(panoramas_dir):
+    _, actor, critic, collector, learner = build(panoramas_dir)
+    before = params(actor, critic)
+    metrics = train(collector, learner, 1)[0]
+    assert all(torch.isfinite(torch.tensor(v)) for v in metrics.values())
+    assert not torch.equal(before, params(actor, critic))
+    assert metrics["lr"] < 1e-2  # the cosine schedule stepped
+    collector.shutdown()
+
+
+def test_resume_is_exact(panoramas_dir, tmp_path):
+    # Four iterations straight ...
+    _, actor, critic, collector, learner = build(panoramas_dir)
+    train(collector, learner, 4)
+    straight = params(actor, critic)
+    collector.shutdown()
+
+    # ... equal two, a checkpoint, a fresh process state, and two more.
+    env, actor, critic, collector, learner = build(panoramas_dir)
+    train(collector, learner, 2)
+    ckpt = make_checkpoint(
+        actor=actor,
+        critic=critic,
+        learner=learner,
+        collector=collector,
+        env_rng=GeneratorState(env.base_env.rng),
+    )
+    rotation(tmp_path).save(ckpt, step=2)
+    collector.shutdown()
+    torch.manual_seed(999)  # the process RNG moves on; the checkpoint must restore it
+
+    env, actor, critic, collector, learner = build(
+        panoramas_dir, seed=1
+    )  # other init, other env seed
+    ckpt = make_checkpoint(
+        actor=actor,
+        critic=critic,
+        learner=learner,
+        collector=collector,
+        env_rng=GeneratorState(env.base_env.rng),
+    )
+    restore(ckpt, tmp_path)
+    train(collector, learner, 2)
+    assert torch.equal(params(actor, critic), straight)
+    collector.shutdown()
