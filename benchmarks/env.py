@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import torch
 import tyro
-from eyerl.envs import make_search_env
 
 from eyerl.data import assets_dir
+from eyerl.envs import make_search_env
 
 
 @dataclass(frozen=True)

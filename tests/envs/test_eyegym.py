@@ -11,11 +11,11 @@ import gymnasium
 import numpy as np
 import pytest
 import torch
-from eyerl.envs import ACTION_SETS, EyeGym, EyeGymConfig, make_search_env
 from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
 from eyerl.data import PanoramaError
+from eyerl.envs import ACTION_SETS, EyeGym, EyeGymConfig, make_search_env
 from eyerl.render import FovealPyramid
 
 SMALL = FovealPyramid(levels=2, resolution=32, fovea_px=480.0)

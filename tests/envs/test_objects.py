@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 
 import torch
-from eyerl.envs import make_search_env
 
 from eyerl.data import load_panorama
 from eyerl.data.objects import SceneObject, disc_sprite, paste_sprite
+from eyerl.envs import make_search_env
 from eyerl.render import FovealPyramid, PinholeCamera, render
 
 

@@ -6,8 +6,8 @@ import math
 
 import pytest
 import torch
-from eyerl.envs import ACTION_SETS, make_search_env
 
+from eyerl.envs import ACTION_SETS, make_search_env
 from eyerl.render import FovealPyramid, angle_to_target, eye_camera, gaze_direction, in_view
 from eyerl.render.visibility import to_camera
 
