@@ -7,6 +7,7 @@ from .actions import ACTION_SETS, DIRECTIONS, EyeActionSet
 from .eyegym import EyeDynamics, EyeGym, EyeGymConfig
 from .factory import make_search_env
 from .gym import EyeGymEnv, register
+from .real import RealEnvConfig, RealEyeRobotEnv
 
 register()
 
@@ -18,5 +19,7 @@ __all__ = [
     "EyeGym",
     "EyeGymConfig",
     "EyeGymEnv",
+    "RealEnvConfig",
+    "RealEyeRobotEnv",
     "make_search_env",
 ]

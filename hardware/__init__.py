@@ -10,6 +10,7 @@ Layers, bottom up: :mod:`~eyerl.hardware.codec` (commands, replies, the codec in
 """
 
 from .arm import ArmBackend, FakeArm, URArm, URArmConfig
+from .camera import CameraError, CameraStream, Checkerboard, FakeCamera, calibrate_fisheye
 from .codec import (
     CanCodec,
     CanFrame,
@@ -21,6 +22,7 @@ from .codec import (
     SerialCodec,
     UnknownCommandError,
 )
+from .eye_controller import EyeController, EyeControllerConfig
 from .fake_robotiq import FakeGripperConfig, FakeRobotiqServer
 from .follower import ChunkFollower, ChunkFollowerConfig, FollowerStep
 from .gimbal import AxisConfig, Gimbal, GimbalConfig, GimbalFault
@@ -40,13 +42,19 @@ from .transports import (
 __all__ = [
     "ArmBackend",
     "AxisConfig",
+    "CameraError",
+    "CameraStream",
     "CanCodec",
     "CanFrame",
     "CanTransport",
+    "Checkerboard",
     "ChecksumError",
     "ChunkFollower",
     "ChunkFollowerConfig",
+    "EyeController",
+    "EyeControllerConfig",
     "FakeArm",
+    "FakeCamera",
     "FakeGripperConfig",
     "FakeRobotiqServer",
     "Fault",
@@ -74,4 +82,5 @@ __all__ = [
     "URArm",
     "URArmConfig",
     "UnknownCommandError",
+    "calibrate_fisheye",
 ]

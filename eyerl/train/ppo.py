@@ -88,7 +88,7 @@ class PPOLearner:
             normalize_advantage=cfg.normalize_advantage,
         )
         if cfg.loss_mask_key is not None:
-            self.loss.loss_mask_key = cfg.loss_mask_key  # type: ignore[attr-defined]
+            self.loss.loss_mask_key = cfg.loss_mask_key
         # One critic call over [B, T + 1] (no vmap: it does not mix with FlexAttention).
         self.advantage = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, shifted=True)
         params = [p for p in self.loss.parameters() if p.requires_grad]
