@@ -1,0 +1,113 @@
+"""Evaluation results as files: results.json, a Markdown table, PNG plots. Written atomically."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def markdown_table(results: Mapping[str, Mapping[str, float]]) -> str:
+    """Rows = methods, columns = metrics; floats as percentages when named like a rate."""
+    methods = list(results)
+    metrics = sorted({k for m in methods for k in results[m] if not k.endswith("_std")})
+    lines = ["| method | " + " | ".join(metrics) + " |", "|---|" + "---:|" * len(metrics)]
+    for m in methods:
+        cells = []
+        for k in metrics:
+            v = results[m].get(k, float("nan"))
+            std = results[m].get(f"{k}_std")
+            cell = "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
+            if std is not None and not math.isnan(std):
+                cell += f" ± {std:.3f}"
+            cells.append(cell)
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_results(
+    out_dir: str | Path, results: Mapping[str, Mapping[str, float]], extra: Mapping | None = None
+) -> Path:
+    """DIR/results.json (the methods' metrics, plus ``extra`` under "meta") and DIR/results.md."""
+    out = Path(out_dir)
+    payload = {**{k: dict(v) for k, v in results.items()}, "meta": dict(extra or {})}
+    _atomic_write(out / "results.json", json.dumps(payload, indent=2, allow_nan=True).encode())
+    _atomic_write(out / "results.md", markdown_table(results).encode())
+    return out / "results.json"
+
+
+def plot_grid(
+    path: str | Path, values: np.ndarray, row_labels: list[str], col_labels: list[str], title: str
+) -> Path:
+    """A heat map (e.g. exact match per scene-search grid cell) saved as PNG."""
+    fig, ax = plt.subplots(figsize=(1.2 * len(col_labels) + 1, 1.0 * len(row_labels) + 1))
+    im = ax.imshow(values, vmin=0, vmax=1, cmap="viridis")
+    ax.set_xticks(range(len(col_labels)), col_labels)
+    ax.set_yticks(range(len(row_labels)), row_labels)
+    for (i, j), v in np.ndenumerate(values):
+        ax.text(j, i, f"{v:.2f}", ha="center", va="center", color="w" if v < 0.6 else "k")
+    ax.set_title(title)
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    return _save(fig, Path(path))
+
+
+def plot_gaze_path(
+    path: str | Path, panorama: np.ndarray, gaze: np.ndarray, targets: np.ndarray, title: str
+) -> Path:
+    """The gaze path (azimuth, elevation in rad) over the equirect panorama (H, W, 3) uint8."""
+    h, w = panorama.shape[:2]
+
+    def to_px(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return w * (0.5 - a[:, 0] / (2 * np.pi)) - 0.5, h * (0.5 - a[:, 1] / np.pi) - 0.5
+
+    fig, ax = plt.subplots(figsize=(10, 5))
+    ax.imshow(panorama)
+    u, v = to_px(gaze)
+    jumps = np.abs(np.diff(u)) > w / 2  # do not draw lines across the seam
+    u_plot, v_plot = u.copy(), v.copy()
+    u_plot[1:][jumps] = np.nan
+    ax.plot(u_plot, v_plot, "-", color="yellow", lw=1, alpha=0.8, label="gaze")
+    tu, tv = to_px(targets)
+    ax.plot(tu, tv, "o", mfc="none", mec="red", ms=10, label="targets (S order)")
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.axis("off")
+    ax.legend(loc="lower right")
+    ax.set_title(title)
+    fig.tight_layout()
+    return _save(fig, Path(path))
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=100)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        Path(tmp).unlink(missing_ok=True)
+    return path

@@ -1,0 +1,378 @@
+"""FoRT, the foveal robot transformer: a frozen backbone, shared tokenisers, an eye and a hand.
+
+Per env step the backbone turns the L pyramid crops into N = L * G * G image tokens placed at
+their eye-image pixels; each stream (eye, hand) is a small transformer over its own non-image
+tokens ``[gaze, proprio, target, queries...]`` that read those image tokens (see
+:mod:`eyerl.models.attention`). The eye has one readout query -> categorical logits over the
+eye actions and a value; the hand has K queries sharing one embedding, placed at the future
+times t .. t+K-1 -> a (K, J) chunk in [-1, 1].
+
+Two modes, one set of weights:
+
+- :meth:`FoRT.sequence`: a (B, T) batch of whole or partial episodes (training); a window never
+  crosses an ``is_init`` step, and t = 0 starts an episode.
+- :meth:`FoRT.step`: one env step of a (B,) batch with a :class:`StepState` holding each eye
+  layer's inputs of the last W - 1 steps (collection, deployment); rows with ``is_init`` reset.
+
+Both give the same outputs (tested to 1e-5 in fp32). Observation keys read: "pyramid"
+(..., L, 3, R, R) in [0, 1] or precomputed "pyramid_features" (..., L, G*G, C); "gaze" (..., 3);
+"proprio" (..., 7); optional "target_view" (..., 3, R, R) and "is_init" (..., 1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from jaxtyping import Float
+from tensordict import TensorDictBase
+from torch import Tensor, nn
+
+from eyerl.models.attention import Backend, FlexMasks, FoRTBlock, window_valid
+from eyerl.models.backbones import BackboneConfig, token_positions
+from eyerl.models.rope import RoPEConfig, rope_tables
+from eyerl.models.tokens import Tokenisers
+from eyerl.render import PYRAMID_PRESETS, FovealPyramid
+
+#: Non-image tokens every stream starts with, before its queries.
+BASE_TOKENS = ("gaze", "proprio", "target")
+
+FeatureFn = Callable[[Tensor], Tensor]
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """Args:
+    depth: transformer blocks.
+    window: steps of non-image history each step attends to, the current one included.
+    proprio_dropout: probability of dropping the proprio token per step in training.
+    """
+
+    depth: int = 3
+    window: int = 10
+    proprio_dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.depth < 1 or self.window < 1 or not 0 <= self.proprio_dropout < 1:
+            raise ValueError(
+                f"StreamConfig: need depth, window >= 1 and dropout in [0, 1), got {self}"
+            )
+
+
+@dataclass(frozen=True)
+class FoRTConfig:
+    """The whole model. Presets live in :mod:`eyerl.models.presets`.
+
+    Args:
+        backbone: the frozen image backbone.
+        pyramid: the env's foveal pyramid (token positions come from its crop sizes).
+        width, heads, mlp_ratio: transformer size (width / heads must equal rope.head_dim).
+        rope: the (t, x, y) rotary embedding.
+        eye: the eye stream (its proprio dropout stays 0 by default so PPO's recomputed
+            log-probs match the collected ones). hand: the hand stream (window 1, dropout 0.1).
+        n_actions: size of the env's eye action set (9 paper, 25 release).
+        chunk: hand action-chunk length K. joints: J (6 arm joints + gripper).
+        attention: "auto" (FlexAttention on CUDA, SDPA elsewhere), "sdpa" or "flex".
+    """
+
+    backbone: BackboneConfig = BackboneConfig("dinov2_vits14")
+    pyramid: FovealPyramid = PYRAMID_PRESETS["paper"]
+    width: int = 384
+    heads: int = 12
+    mlp_ratio: float = 4.0
+    rope: RoPEConfig = RoPEConfig()
+    eye: StreamConfig = StreamConfig(depth=3, window=10)
+    hand: StreamConfig = StreamConfig(depth=3, window=1, proprio_dropout=0.1)
+    n_actions: int = 9
+    chunk: int = 30
+    joints: int = 7
+    attention: Backend = "auto"
+
+    def __post_init__(self) -> None:
+        if self.width % self.heads or self.width // self.heads != self.rope.head_dim:
+            raise ValueError(
+                f"FoRTConfig: width / heads = {self.width}/{self.heads} must equal the RoPE head dim "
+                f"{self.rope.head_dim} (axes {self.rope.axes})"
+            )
+        if self.n_actions < 1 or self.chunk < 1:
+            raise ValueError(f"FoRTConfig: n_actions and chunk must be >= 1, got {self}")
+
+    def setup(self) -> FoRT:
+        return FoRT(self)
+
+
+class Stream(nn.Module):
+    """One transformer over M = 3 + Q non-image tokens per step, reading the step's image tokens.
+
+    Args:
+        image_pos, centre_pos: (N, 2) image-token and (2,) image-centre positions, in RoPE units.
+        query_times: time offset (steps) of each of the Q queries.
+    """
+
+    def __init__(
+        self,
+        cfg: FoRTConfig,
+        stream: StreamConfig,
+        image_pos: Tensor,
+        centre_pos: Tensor,
+        query_times: list[int],
+    ):
+        super().__init__()
+        self.window, self.n_queries = stream.window, len(query_times)
+        self.blocks = nn.ModuleList(
+            FoRTBlock(cfg.width, cfg.heads, cfg.mlp_ratio) for _ in range(stream.depth)
+        )
+        self.query = nn.Parameter(torch.randn(cfg.width) * 0.02)  # one embedding for all queries
+        self.norm = nn.LayerNorm(cfg.width)
+        self.backend: Backend = cfg.attention
+        self.flex_masks = FlexMasks()
+        times = torch.tensor([0] * len(BASE_TOKENS) + query_times, dtype=torch.float64)
+        slots = torch.arange(stream.window, dtype=torch.float64) - (stream.window - 1)
+        win_t = (slots[:, None] + times[None]).reshape(-1, 1)
+        pos = {
+            "image": torch.cat(
+                (torch.zeros(len(image_pos), 1, dtype=torch.float64), image_pos.double()), 1
+            ),
+            "window": torch.cat((win_t, centre_pos.double().expand(len(win_t), 2)), 1),
+            "query": torch.cat((times[:, None], centre_pos.double().expand(len(times), 2)), 1),
+        }
+        for name, p in pos.items():
+            cos, sin = rope_tables(p, cfg.rope)
+            self.register_buffer(f"{name}_cos", cos, persistent=False)
+            self.register_buffer(f"{name}_sin", sin, persistent=False)
+
+    @property
+    def n_tokens(self) -> int:
+        return len(BASE_TOKENS) + self.n_queries
+
+    def inputs(self, base: Float[Tensor, "*B 3 D"]) -> Float[Tensor, "*B M D"]:
+        q = self.query.expand(*base.shape[:-2], self.n_queries, -1)
+        return torch.cat((base, q), -2)
+
+    def _rope(self) -> dict[str, tuple[Tensor, Tensor]]:
+        return {
+            n: (getattr(self, f"{n}_cos"), getattr(self, f"{n}_sin"))
+            for n in ("image", "window", "query")
+        }
+
+    def _block(self, block: nn.Module, window: Tensor, images: Tensor, valid: Tensor) -> Tensor:
+        return block(
+            window, images, self._rope(), valid, backend=self.backend, flex_masks=self.flex_masks
+        )
+
+    def sequence(
+        self, x: Float[Tensor, "B T M D"], images: Float[Tensor, "BT N D"], valid: Tensor
+    ) -> Float[Tensor, "B T M D"]:
+        """All steps at once; ``valid`` (B*T, W) from :func:`window_valid`."""
+        b, t, m, d = x.shape
+        w = self.window
+        for block in self.blocks:
+            padded = torch.cat((x.new_zeros(b, w - 1, m, d), x), 1)
+            windows = padded.unfold(1, w, 1).permute(0, 1, 4, 2, 3).reshape(b * t, w, m, d)
+            x = self._block(block, windows, images, valid).view(b, t, m, d)
+        return self.norm(x)
+
+    def step(
+        self,
+        x: Float[Tensor, "B M D"],
+        images: Float[Tensor, "B N D"],
+        history: list[Tensor],
+        valid: Tensor,
+    ) -> tuple[Float[Tensor, "B M D"], list[Tensor]]:
+        """One step; ``history[l]`` (B, W-1, M, D) holds block l's inputs at the last W-1 steps,
+        ``valid`` (B, W) which slots are in this episode. Returns outputs and the new history."""
+        new_history = []
+        for block, past in zip(self.blocks, history, strict=True):
+            windows = torch.cat((past, x[:, None]), 1)
+            new_history.append(windows[:, 1:].detach())
+            x = self._block(block, windows, images, valid)
+        return self.norm(x), new_history
+
+
+@dataclass
+class StepState:
+    """Per-row memory of step mode (held by the module that runs it, e.g. a collector's policy).
+
+    history: per stream, per block, (B, W-1, M, D) block inputs at the last W-1 steps;
+    valid: per stream, (B, W-1) which of those steps belong to the current episode;
+    target_view / target_pooled: the last target views and their pooled features, reused while
+    a row's target view stays the same.
+    """
+
+    history: dict[str, list[Tensor]]
+    valid: dict[str, Tensor]
+    rows: int
+    target_view: Tensor | None = None
+    target_pooled: Tensor | None = None
+
+
+class FoRT(nn.Module):
+    """Backbone + tokenisers + eye and hand streams + heads; see the module docstring."""
+
+    def __init__(self, config: FoRTConfig):
+        super().__init__()
+        self.config = cfg = config
+        self.backbone = cfg.backbone.setup(cfg.pyramid.resolution)
+        g = self.backbone.grid
+        cam = cfg.pyramid.camera
+        unit = cfg.rope.xy_unit_px or cfg.pyramid.crop_sizes[0] / g
+        image_pos = token_positions(cfg.pyramid, g) / unit
+        centre = torch.tensor([cam.width / 2, cam.height / 2]) / unit
+        self.register_buffer("token_xy", token_positions(cfg.pyramid, g), persistent=False)
+        self.tokens = Tokenisers(self.backbone.channels, cfg.width, cfg.pyramid.levels, cfg.joints)
+        self.eye = Stream(cfg, cfg.eye, image_pos, centre, [0])
+        self.hand = Stream(cfg, cfg.hand, image_pos, centre, list(range(cfg.chunk)))
+        self.eye_logits = nn.Linear(cfg.width, cfg.n_actions)
+        self.eye_value = nn.Linear(cfg.width, 1)
+        self.hand_head = nn.Linear(cfg.width, cfg.joints)
+        nn.init.normal_(self.eye_logits.weight, std=0.01)
+        nn.init.zeros_(self.eye_logits.bias)
+        #: Replaceable feature hook: (n, L, 3, R, R) pyramids -> (n, L, G*G, C) backbone tokens.
+        #: None runs the backbone; a cache (e.g. per panorama, lattice gaze and level) may stand in.
+        self.feature_fn: FeatureFn | None = None
+
+    # -- features and tokens ----------------------------------------------------------------
+
+    def pyramid_features(self, pyramid: Float[Tensor, "n L 3 R R"]) -> Float[Tensor, "n L G2 C"]:
+        """Backbone tokens of every crop, all (n * L) crops in one backbone call."""
+        if self.feature_fn is not None:
+            return self.feature_fn(pyramid)
+        n, lv = pyramid.shape[:2]
+        return self.backbone(pyramid.flatten(0, 1)).unflatten(0, (n, lv))
+
+    def target_pooled(self, views: Float[Tensor, "n 3 R R"]) -> Float[Tensor, "n C"]:
+        return self.backbone(views).mean(1)
+
+    def _images(self, obs: TensorDictBase, n: int) -> Tensor:
+        if "pyramid_features" in obs.keys():
+            feats = obs.get("pyramid_features")
+            feats = feats.reshape(n, *feats.shape[-3:])
+        else:
+            pyramid = obs.get("pyramid")
+            p = self.config.pyramid
+            expected = (p.levels, 3, p.resolution, p.resolution)
+            if tuple(pyramid.shape[-4:]) != expected:
+                raise ValueError(
+                    f"FoRT: 'pyramid' ends in {tuple(pyramid.shape[-4:])}, the config's pyramid "
+                    f"needs {expected} (set FoRTConfig.pyramid to the env's pyramid)"
+                )
+            feats = self.pyramid_features(pyramid.reshape(n, *expected))
+        return self.tokens.image(feats)
+
+    def _base(self, obs: TensorDictBase, stream: StreamConfig, target: Tensor | None) -> Tensor:
+        gaze = self.tokens.gaze_token(obs.get("gaze"))
+        proprio = self.tokens.proprio_token(obs.get("proprio"), stream.proprio_dropout)
+        return torch.stack((gaze, proprio, self.tokens.target_token(target, gaze)), -2)
+
+    def _heads(self, name: str, h: Tensor) -> dict[str, Tensor]:
+        if name == "eye":
+            x = h[..., -1, :]
+            return {"eye_hidden": x, "logits": self.eye_logits(x), "state_value": self.eye_value(x)}
+        return {"hand_chunk": torch.tanh(self.hand_head(h[..., len(BASE_TOKENS) :, :]))}
+
+    # -- the two modes ------------------------------------------------------------------------
+
+    def sequence(
+        self, obs: TensorDictBase, streams: tuple[str, ...] = ("eye", "hand")
+    ) -> dict[str, Tensor]:
+        """(B, T) observations -> "eye_hidden" (B,T,D), "logits" (B,T,n), "state_value" (B,T,1)
+        and/or "hand_chunk" (B,T,K,J)."""
+        b, t = obs.get("gaze").shape[:2]
+        images = self._images(obs, b * t)
+        is_init = (
+            obs.get("is_init").reshape(b, t)
+            if "is_init" in obs.keys()
+            else torch.zeros(b, t, dtype=torch.bool)
+        )
+        is_init = is_init.to(images.device)
+        target = self._sequence_target(obs, is_init)
+        out: dict[str, Tensor] = {}
+        for name in streams:
+            stream: Stream = getattr(self, name)
+            x = stream.inputs(self._base(obs, getattr(self.config, name), target))
+            valid = window_valid(is_init, stream.window).reshape(b * t, stream.window)
+            out.update(self._heads(name, stream.sequence(x, images, valid)))
+        return out
+
+    def _sequence_target(self, obs: TensorDictBase, is_init: Tensor) -> Tensor | None:
+        """Pooled target features (B, T, C), running the backbone once per run of equal views."""
+        if "target_view" not in obs.keys():
+            return None
+        views = obs.get("target_view")
+        b, t = views.shape[:2]
+        changed = is_init.clone()
+        changed[:, 0] = True
+        changed[:, 1:] |= (views[:, 1:] != views[:, :-1]).flatten(2).any(-1)
+        flat = changed.flatten()
+        pooled = self.target_pooled(views.flatten(0, 1)[flat])
+        return pooled[flat.long().cumsum(0) - 1].view(b, t, -1)
+
+    def new_state(self, rows: int, device: torch.device | str = "cpu") -> StepState:
+        """An empty step-mode memory for ``rows`` envs (every row starts an episode)."""
+        history, valid = {}, {}
+        for name in ("eye", "hand"):
+            s: Stream = getattr(self, name)
+            shape = (rows, s.window - 1, s.n_tokens, self.config.width)
+            history[name] = [torch.zeros(shape, device=device) for _ in s.blocks]
+            valid[name] = torch.zeros(rows, s.window - 1, dtype=torch.bool, device=device)
+        return StepState(history, valid, rows)
+
+    def step(
+        self,
+        obs: TensorDictBase,
+        state: StepState | None,
+        streams: tuple[str, ...] = ("eye", "hand"),
+    ) -> tuple[dict[str, Tensor], StepState]:
+        """(B,) observations of one step -> the outputs of :meth:`sequence` without T, and the
+        updated state. ``state`` None (or of another batch size) starts fresh."""
+        gaze = obs.get("gaze")
+        b, dev = gaze.shape[0], gaze.device
+        if state is None or state.rows != b:
+            state = self.new_state(b, dev)
+        init = torch.zeros(b, dtype=torch.bool, device=dev)
+        if "is_init" in obs.keys():
+            init = obs.get("is_init").reshape(b).to(dev)
+        keep = ~init
+        target = self._step_target(obs, state, init)
+        images = self._images(obs, b)
+        out: dict[str, Tensor] = {}
+        for name in streams:
+            stream: Stream = getattr(self, name)
+            x = stream.inputs(self._base(obs, getattr(self.config, name), target))
+            history = [torch.where(keep[:, None, None, None], h, 0.0) for h in state.history[name]]
+            valid = torch.cat((state.valid[name] & keep[:, None], keep.new_ones(b, 1)), 1)
+            h, state.history[name] = stream.step(x, images, history, valid)
+            state.valid[name] = valid[:, 1:]
+            out.update(self._heads(name, h))
+        return out, state
+
+    def _step_target(self, obs: TensorDictBase, state: StepState, init: Tensor) -> Tensor | None:
+        if "target_view" not in obs.keys():
+            return None
+        views = obs.get("target_view")
+        if state.target_view is None or state.target_pooled is None:
+            redo = torch.ones_like(init)
+            state.target_pooled = views.new_zeros(len(views), self.backbone.channels)
+        else:
+            redo = init | (views != state.target_view).flatten(1).any(-1)
+        if redo.any():
+            pooled = state.target_pooled.clone()
+            pooled[redo] = self.target_pooled(views[redo])
+            state.target_pooled = pooled
+        state.target_view = views.clone()
+        return state.target_pooled
+
+    # -- parameters ---------------------------------------------------------------------------
+
+    def eye_parameters(self) -> list[nn.Parameter]:
+        """Trainable parameters only the eye uses (its stream and heads)."""
+        return [*self.eye.parameters(), *self.eye_logits.parameters(), *self.eye_value.parameters()]
+
+    def shared_parameters(self) -> list[nn.Parameter]:
+        """Trainable parameters both use (the tokenisers); the backbone is frozen."""
+        return list(self.tokens.parameters())
+
+    def hand_parameters(self) -> list[nn.Parameter]:
+        """Trainable parameters only the hand uses (its stream and head)."""
+        return [*self.hand.parameters(), *self.hand_head.parameters()]

@@ -1,0 +1,142 @@
+"""FoRT as TorchRL modules: the eye's actor and critic, the hand's chunk predictor.
+
+:class:`FoRTTrunk` picks the mode from the input: a (B,) tensordict (one env step, as a
+collector or the real robot passes it) runs step mode with the trunk's own memory, reset per
+row where "is_init" is True; a (B, T) tensordict (a replay-buffer sample, GAE's [B, T+1] call)
+runs sequence mode. So one module serves collection and PPO's recomputation::
+
+    fort = PRESETS["tiny"].setup()
+    eye = make_eye_operator(fort)                  # ActorValueOperator
+    policy = eye.get_policy_operator()             # writes "action", "action_log_prob", "logits"
+    critic = eye.get_value_operator()              # writes "state_value"
+    hand = make_hand_module(fort)                  # writes "hand_chunk" (..., K, 7) in [-1, 1]
+
+Sequence mode assumes each sequence starts an episode (t = 0) unless is_init says otherwise
+later on: sample whole, aligned episodes (frames_per_batch = B x episode length).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from jaxtyping import Float
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torch import Tensor
+from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
+
+from eyerl.models.fort import FoRT, StepState
+
+OBSERVATION_KEYS = ["pyramid", "gaze", "proprio", "target_view", "is_init"]
+STREAM_KEYS = {"eye": "eye_hidden", "hand": "hand_chunk"}
+
+
+class FoRTTrunk(TensorDictModuleBase):
+    """Runs FoRT's streams on a tensordict and writes "eye_hidden" (..., D) / "hand_chunk" (..., K, J).
+
+    Args:
+        fort: the model (shared by every trunk built on it).
+        streams: which of "eye" and "hand" to run; the image tokens are computed once for all.
+
+    "target_view", "is_init" and "pyramid_features" are optional inputs.
+    """
+
+    def __init__(self, fort: FoRT, streams: tuple[str, ...] = ("eye",)):
+        super().__init__()
+        if not streams or set(streams) - set(STREAM_KEYS):
+            raise ValueError(
+                f"FoRTTrunk: streams must be a non-empty subset of {tuple(STREAM_KEYS)}"
+            )
+        self.fort, self.streams = fort, streams
+        self.in_keys = list(OBSERVATION_KEYS)
+        self.out_keys = [STREAM_KEYS[s] for s in streams]
+        self.state: StepState | None = None
+
+    def reset(self) -> None:
+        """Forget the step-mode memory (the next step starts fresh in every row)."""
+        self.state = None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        ndim = tensordict.get("gaze").ndim
+        if ndim == 2:
+            out, self.state = self.fort.step(tensordict, self.state, self.streams)
+        elif ndim == 3:
+            out = self.fort.sequence(tensordict, self.streams)
+        else:
+            raise ValueError(
+                f"FoRTTrunk: expected (B, 3) or (B, T, 3) 'gaze', got {tuple(tensordict.get('gaze').shape)}"
+            )
+        for key in self.out_keys:
+            tensordict.set(key, out[key])
+        return tensordict
+
+
+def make_eye_operator(fort: FoRT, *, with_hand: bool = False) -> ActorValueOperator:
+    """The eye as an ActorValueOperator: shared trunk, Categorical actor over the eye actions
+    ("logits" -> "action" (...,) int64 and "action_log_prob"), value head ("state_value" (..., 1)).
+
+    ``with_hand`` also runs the hand in the trunk (deployment: one backbone pass for both).
+    """
+    trunk = FoRTTrunk(fort, ("eye", "hand") if with_hand else ("eye",))
+    logits = TensorDictModule(fort.eye_logits, in_keys=["eye_hidden"], out_keys=["logits"])
+    actor = ProbabilisticActor(
+        logits,
+        in_keys=["logits"],
+        out_keys=["action"],
+        distribution_class=torch.distributions.Categorical,
+        return_log_prob=True,
+    )
+    value = ValueOperator(fort.eye_value, in_keys=["eye_hidden"])
+    return ActorValueOperator(trunk, actor, value)
+
+
+def make_hand_module(fort: FoRT) -> FoRTTrunk:
+    """The hand: observations -> "hand_chunk" (..., K, J), normalised joints in [-1, 1]."""
+    return FoRTTrunk(fort, ("hand",))
+
+
+@dataclass(frozen=True)
+class JointStats:
+    """Per-joint normalisation of hand actions, from the dataset: joints = offset + scale * x.
+
+    Args:
+        offset, scale: (J,) values (radians for arm joints; the gripper's own unit), one per
+            joint; scale > 0. For relative chunks they describe the offsets from the current joints.
+        mode: "absolute" (chunks are joint targets) or "relative" (chunks are offsets from the
+            joints at the current step).
+    """
+
+    offset: tuple[float, ...]
+    scale: tuple[float, ...]
+    mode: Literal["absolute", "relative"] = "absolute"
+
+    def __post_init__(self) -> None:
+        if len(self.offset) != len(self.scale) or any(s <= 0 for s in self.scale):
+            raise ValueError(f"JointStats: need equal-length offset and positive scale, got {self}")
+
+    def denormalise(
+        self, chunk: Float[Tensor, "*B K J"], current: Float[Tensor, "*B J"] | None = None
+    ) -> Float[Tensor, "*B K J"]:
+        """Chunk in [-1, 1] -> joint targets. Relative mode needs ``current`` (de-normalised) joints."""
+        off = torch.tensor(self.offset, dtype=chunk.dtype, device=chunk.device)
+        scale = torch.tensor(self.scale, dtype=chunk.dtype, device=chunk.device)
+        joints = off + scale * chunk
+        if self.mode == "relative":
+            if current is None:
+                raise ValueError("JointStats.denormalise: relative chunks need the current joints")
+            joints = joints + current[..., None, :]
+        return joints
+
+    def normalise(
+        self, joints: Float[Tensor, "*B K J"], current: Float[Tensor, "*B J"] | None = None
+    ) -> Float[Tensor, "*B K J"]:
+        """Inverse of :meth:`denormalise` (targets for behaviour cloning)."""
+        off = torch.tensor(self.offset, dtype=joints.dtype, device=joints.device)
+        scale = torch.tensor(self.scale, dtype=joints.dtype, device=joints.device)
+        if self.mode == "relative":
+            if current is None:
+                raise ValueError("JointStats.normalise: relative chunks need the current joints")
+            joints = joints - current[..., None, :]
+        return (joints - off) / scale

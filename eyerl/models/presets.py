@@ -1,0 +1,75 @@
+"""Named FoRT configurations, all made with ``dataclasses.replace`` from one base, and their sizes.
+
+- "paper": DINOv2 ViT-S/14 over the paper's 4 x 224 pyramid, width 384, 12 heads, 9 actions;
+- "release": DINOv3 ViT-S/16 over the released code's 3 x 256 pyramid, 3 blocks each for eye and
+  hand, RoPE axes (8, 12, 12), theta 1000, 25 actions;
+- "no-fovea": the paper's model on one full-frame level at twice the resolution (1 x 448);
+- "cpu-demo": EfficientNet-Lite0 (packaged ImageNet weights, stride 16: 7 x 7 tokens a level)
+  over the released code's 3 crops (320 to 1920 px) resized to 112, width 128, 2 blocks each:
+  an eye + hand step fits the 30 Hz budget on two CPU cores (benchmarks/policy.py);
+- "tiny": a random tiny ViT over 2 x 32 crops, width 32: for tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from eyerl.models.backbones import BackboneConfig
+from eyerl.models.fort import FoRT, FoRTConfig, StreamConfig
+from eyerl.models.rope import RoPEConfig
+from eyerl.render import PYRAMID_PRESETS, FovealPyramid
+
+_PAPER = FoRTConfig()
+
+PRESETS: dict[str, FoRTConfig] = {
+    "paper": _PAPER,
+    "release": dataclasses.replace(
+        _PAPER,
+        backbone=BackboneConfig("dinov3_vits16"),
+        pyramid=PYRAMID_PRESETS["release"],
+        n_actions=25,
+    ),
+    "no-fovea": dataclasses.replace(_PAPER, pyramid=PYRAMID_PRESETS["no-fovea"]),
+    "cpu-demo": dataclasses.replace(
+        _PAPER,
+        backbone=BackboneConfig("efficientnet_lite0"),
+        pyramid=dataclasses.replace(PYRAMID_PRESETS["release"], resolution=112),
+        width=128,
+        heads=4,
+        eye=dataclasses.replace(_PAPER.eye, depth=2),
+        hand=dataclasses.replace(_PAPER.hand, depth=2),
+    ),
+    "tiny": dataclasses.replace(
+        _PAPER,
+        backbone=BackboneConfig("tiny_vit"),
+        pyramid=FovealPyramid(levels=2, resolution=32, fovea_px=480.0),
+        width=32,
+        heads=2,
+        rope=RoPEConfig(axes=(4, 6, 6)),
+        eye=StreamConfig(depth=2, window=4),
+        hand=StreamConfig(depth=1, window=1, proprio_dropout=0.1),
+        chunk=6,
+    ),
+}
+
+
+def parameter_counts(model: FoRT | FoRTConfig) -> dict[str, int]:
+    """Parameters of each part: "backbone" (frozen), "tokenisers", "eye", "hand", "trainable".
+
+    A config is built with random backbone weights (no checkpoint needed).
+    """
+    if isinstance(model, FoRTConfig):
+        backbone = dataclasses.replace(model.backbone, pretrained=False)
+        model = FoRT(dataclasses.replace(model, backbone=backbone))
+
+    def count(params: list) -> int:
+        return sum(p.numel() for p in params)
+
+    counts = {
+        "backbone": count(list(model.backbone.parameters())),
+        "tokenisers": count(model.shared_parameters()),
+        "eye": count(model.eye_parameters()),
+        "hand": count(model.hand_parameters()),
+    }
+    counts["trainable"] = counts["tokenisers"] + counts["eye"] + counts["hand"]
+    return counts
