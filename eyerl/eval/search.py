@@ -4,8 +4,8 @@ Per panorama, 24 targets on a 4 x 6 grid (4 elevations x 6 azimuths) of 40-degre
 visited in an S-shaped order starting top-left (top = highest elevation, left = largest
 azimuth). The policy gets 20 steps per target and continues from where it stopped.
 
-- exact match: at the 20th step the whole target view (its centre and its four corners) lies
-  inside the eye's current full view;
+- exact match: at the 20th step the target (the centre of its view) lies inside the eye's
+  current full view (``whole_view=True``: the target view's four corners too);
 - similarity: cosine similarity between pooled features of the target view and of a view with
   the target's FOV at the current gaze (when a featurizer is given).
 
@@ -68,13 +68,18 @@ def target_view_corners(target: Tensor, fov: float) -> Tensor:
     return torch.einsum("bij,kj->bki", R, local)
 
 
-def view_contains(gaze: Tensor, target: Tensor, fov: float, camera) -> Tensor:
-    """(B,) True where the whole square target view lies inside the eye camera's view."""
+def view_contains(
+    gaze: Tensor, target: Tensor, fov: float, camera, whole_view: bool = False
+) -> Tensor:
+    """(B,) True where the target's centre (``whole_view``: its whole square view) lies inside
+    the eye camera's view."""
     corners = target_view_corners(target, fov)  # (B, 5, 3)
-    b = corners.shape[0]
-    az = gaze[:, 0:1].expand(b, 5).reshape(-1)
-    el = gaze[:, 1:2].expand(b, 5).reshape(-1)
-    return in_view(corners.reshape(-1, 3), az, el, camera).reshape(b, 5).all(-1)
+    if not whole_view:
+        corners = corners[:, :1]
+    b, k = corners.shape[:2]
+    az = gaze[:, 0:1].expand(b, k).reshape(-1)
+    el = gaze[:, 1:2].expand(b, k).reshape(-1)
+    return in_view(corners.reshape(-1, 3), az, el, camera).reshape(b, k).all(-1)
 
 
 @dataclass

@@ -51,3 +51,22 @@ def restore(checkpoint: Checkpoint, path: str | Path) -> Path:
     found = latest(path)
     checkpoint.load(found)
     return found
+
+
+class Progress:
+    """A run's counters as a checkpoint component."""
+
+    def __init__(self, **counters: int):
+        self.counters = dict(counters)
+
+    def __getitem__(self, key: str) -> int:
+        return self.counters[key]
+
+    def __setitem__(self, key: str, value: int) -> None:
+        self.counters[key] = int(value)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: torch.tensor(v) for k, v in self.counters.items()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        self.counters = {k: int(v) for k, v in state.items()}

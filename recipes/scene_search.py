@@ -1,0 +1,167 @@
+"""Scene search (the paper's appendix): PPO teaches the eye to find a target view.
+
+Each episode shows the eye a random view of the same panorama (10-65 deg FOV) as its target;
+the truncated-distance reward pays for bringing it into the centre of the eye's view.
+
+Usage:
+    python recipes/scene_search.py --preset smoke --out runs/smoke
+    python recipes/scene_search.py --preset cpu-demo --out runs/demo
+    python recipes/scene_search.py --preset cpu-demo --out runs/demo --resume   # continue exactly
+
+Writes RUN_DIR/checkpoints/ (rotated; models, optimiser, schedule, collector and RNG state),
+RUN_DIR/log/ (CSV) and RUN_DIR/config.json. Evaluate with recipes/evaluate.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.record.loggers.csv import CSVLogger
+from tqdm import tqdm
+
+from eyerl.data import assets_dir
+from eyerl.envs import make_search_env
+from eyerl.models import PRESETS as MODELS
+from eyerl.models import make_eye_operator
+from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
+from eyerl.train.checkpoint import Progress, latest, rotation
+from eyerl.train.cli import preset_cli
+from eyerl.train.features import PyramidFeatures
+
+TRAIN = (
+    "jordan_pond_4096x2048.jpg",
+    "venice_sunset_1024x512.hdr",
+    "pedestrian_overpass_1024x512.hdr",
+)
+HELD_OUT = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
+
+
+@dataclass(frozen=True)
+class SceneSearchConfig:
+    """A scene-search run. Presets below; any field can be overridden on the command line."""
+
+    out: Path = Path("runs/scene_search")
+    """Run directory."""
+    model: Literal["tiny", "cpu-demo", "paper", "release", "no-fovea"] = "cpu-demo"
+    """FoRT preset (its pyramid is the env's)."""
+    panoramas: tuple[Path, ...] = tuple(assets_dir() / n for n in TRAIN)
+    """Training panoramas (the defaults hold out earth_blue_marble and world_map)."""
+    batch_size: int = 16
+    episode_steps: int = 100
+    iterations: int = 30
+    panorama_width: int = 1024
+    action_set: Literal["paper", "release"] = "paper"
+    lattice: bool = True
+    """Start gazes on the action lattice, so views repeat and cached features hit."""
+    ppo: PPOConfig = field(
+        default_factory=lambda: PPOConfig(epochs=4, minibatch_episodes=4, lr=3e-4)
+    )
+    checkpoint_every: int = 5
+    resume: bool = False
+    """Continue from the run directory's latest checkpoint."""
+    seed: int = 0
+    device: str = "cpu"
+
+
+_BASE = SceneSearchConfig()
+PRESETS: dict[str, SceneSearchConfig] = {
+    "smoke": dataclasses.replace(
+        _BASE, model="tiny", batch_size=2, episode_steps=8, iterations=2, panorama_width=256,
+        ppo=PPOConfig(epochs=1, minibatch_episodes=1), checkpoint_every=1,
+    ),
+    "cpu-demo": _BASE,
+    "paper": dataclasses.replace(
+        _BASE, model="paper", episode_steps=130, iterations=3000, panorama_width=2048,
+        ppo=PPOConfig(entropy_coeff=0.01, lr=5e-4), device="cuda",
+    ),
+    "release": dataclasses.replace(
+        _BASE, model="release", batch_size=10, action_set="release", iterations=2000,
+        panorama_width=2048, ppo=PPOConfig(), device="cuda",
+    ),
+}  # fmt: skip
+
+
+def make_env(cfg: SceneSearchConfig, fort):
+    env = make_search_env(
+        list(cfg.panoramas), batch_size=cfg.batch_size, task="scene_search", device=cfg.device,
+        seed=cfg.seed, pyramid=fort.config.pyramid, episode_steps=cfg.episode_steps,
+        panorama_width=cfg.panorama_width, action_set=cfg.action_set, continuous_start=not cfg.lattice,
+    )  # fmt: skip
+    bb = fort.backbone
+    env.append_transform(PyramidFeatures(bb, bb.grid * bb.grid, bb.channels))
+    return env
+
+
+def main(cfg: SceneSearchConfig) -> Path:
+    torch.manual_seed(cfg.seed)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    (cfg.out / "config.json").write_text(
+        json.dumps({"recipe": "scene_search", **_jsonable(cfg)}, indent=2)
+    )
+
+    # The model, the env (sharing the model's frozen backbone for its feature cache), the learner.
+    fort = dataclasses.replace(MODELS[cfg.model], n_actions=_n_actions(cfg)).setup().to(cfg.device)
+    env = make_env(cfg, fort)
+    eye = make_eye_operator(fort)
+    actor, critic = eye.get_policy_operator(), eye.get_value_operator()
+    learner = PPOLearner(actor, critic, cfg.ppo, total_iterations=cfg.iterations)
+    frames = cfg.batch_size * cfg.episode_steps  # whole, aligned episodes per batch
+    collector = Collector(
+        env, actor, frames_per_batch=frames, total_frames=-1, reset_at_each_iter=True
+    )
+
+    # Checkpoints: everything needed to continue exactly.
+    progress = Progress(iteration=0)
+    ckpt = make_checkpoint(
+        fort=fort,
+        learner=learner,
+        collector=collector,
+        env_rng=GeneratorState(env.base_env.rng),
+        progress=progress,
+    )
+    rotate = rotation(cfg.out)
+    if cfg.resume:
+        ckpt.load(latest(cfg.out))
+    logger = CSVLogger(exp_name="scene_search", log_dir=str(cfg.out / "log"))
+
+    # The loop: collect whole episodes, update the eye, log, checkpoint.
+    start = progress["iteration"]
+    bar = tqdm(total=cfg.iterations, initial=start, desc="scene search", unit="it")
+    batches = iter(collector)
+    for it in range(start, cfg.iterations):
+        t0 = time.perf_counter()
+        batch = next(batches)
+        metrics = learner.update(batch)
+        metrics["reward"] = float(batch["next", "reward"].mean())
+        metrics["frames_per_s"] = frames / (time.perf_counter() - t0)
+        for key, value in metrics.items():
+            logger.log_scalar(key, value, step=it)
+        progress["iteration"] = it + 1
+        if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations:
+            rotate.save(ckpt, step=it + 1)
+        bar.set_postfix(reward=f"{metrics['reward']:.3f}", fps=f"{metrics['frames_per_s']:.0f}")
+        bar.update()
+    bar.close()
+    collector.shutdown()
+    return latest(cfg.out)
+
+
+def _n_actions(cfg: SceneSearchConfig) -> int:
+    from eyerl.envs import ACTION_SETS
+
+    return ACTION_SETS[cfg.action_set].n
+
+
+def _jsonable(cfg) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+if __name__ == "__main__":
+    main(preset_cli(PRESETS, default="cpu-demo"))

@@ -1,0 +1,75 @@
+"""The scene-search recipe's smoke preset, exact resume, and the evaluation interface."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import torch
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(name, RECIPES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def fort_weights(run_dir: Path) -> torch.Tensor:
+    ev = load("evaluate")
+    fort, _ = ev.load_eye(run_dir)
+    return torch.cat([p.detach().flatten() for p in fort.parameters()])
+
+
+def test_smoke_resume_and_evaluate(tmp_path):
+    ss = load("scene_search")
+    smoke = dataclasses.replace(ss.PRESETS["smoke"], iterations=4, checkpoint_every=2)
+    straight = ss.main(dataclasses.replace(smoke, out=tmp_path / "straight"))
+    assert straight.exists()
+
+    # Interrupted after iteration 2: the run directory as it was then, resumed to the end.
+    resumed = tmp_path / "resumed"
+    shutil.copytree(tmp_path / "straight", resumed)
+    checkpoints = sorted((resumed / "checkpoints").iterdir())
+    assert len(checkpoints) == 2
+    shutil.rmtree(checkpoints[-1])
+    ss.main(dataclasses.replace(smoke, out=resumed, resume=True))
+    assert torch.equal(fort_weights(tmp_path / "straight"), fort_weights(resumed))
+
+    log = (tmp_path / "straight" / "log").rglob("*.csv")
+    assert any("reward" in p.name for p in log)
+
+    ev = load("evaluate")
+    out = tmp_path / "eval"
+    assert (
+        ev.main(
+            [
+                "scene-search",
+                "--checkpoint",
+                str(tmp_path / "straight"),
+                "--out",
+                str(out),
+                "--seeds",
+                "1",
+                "--panorama-width",
+                "256",
+            ]
+        )
+        == 0
+    )
+    results = json.loads((out / "results.json").read_text())
+    for method in ("policy", "random_walk"):
+        assert 0.0 <= results[method]["exact_match"] <= 1.0
+        assert -1.0 <= results[method]["similarity"] <= 1.0
+    assert (
+        (out / "results.md").exists()
+        and (out / "exact_match_grid.png").exists()
+        and (out / "gaze_path.png").exists()
+    )
