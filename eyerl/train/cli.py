@@ -31,4 +31,4 @@ def preset_cli(
         args=rest,
         description=description
         or f"preset: {known.preset} (choices: {', '.join(sorted(presets))})",
-    )  # type: ignore[arg-type]
+    )
