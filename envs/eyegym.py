@@ -1,14 +1,20 @@
-"""EyeGym: the batched TorchRL environment of an eye searching real 360-degree panoramas.
+"""EyeGym: the batched TorchRL environment of an eye in real 360-degree panoramas and videos.
 
 One env object holds B environments. Each step moves every eye by its discrete action and
 renders all B foveal pyramids in one call. Rewards are transforms (``eyerl.rewards``), added by
 :func:`eyerl.envs.make_search_env`, so training can swap them.
 
+Two modes, one class and one set of keys: ``mode="search"`` (static panoramas, a target to find)
+and ``mode="demos"`` (each env plays a clip of a demo dataset; the video advances, and the
+demonstration rides along as "proprio", "demo_joints", "demo_chunk" and "demo_chunk_valid", see
+:mod:`eyerl.envs.demo_mode`).
+
 TensorDict keys (B = batch, L = levels, R = level side):
 
 - "pyramid" (B, L, 3, R, R) float32 in [0, 1]: the eye's view, fovea first.
 - "gaze" (B, 3) unit gaze direction, world frame; "gaze_angles" (B, 2) (azimuth, elevation), rad.
-- "proprio" (B, 7) robot joints, normalised; zeros in search tasks.
+- "proprio" (B, 7) robot joints, normalised; zeros in search tasks, the demonstrated state in
+  demo mode.
 - "target_view" (B, 3, R, R): a view of the target, conditioning the policy.
 - "target_direction" (B, 3), "target_radius" (B, 1) rad: where the target is (for rewards and
   metrics; a policy must not read them).
@@ -28,9 +34,11 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Categorical, Unbounded
 from torchrl.envs import EnvBase
 
+from eyerl.data.demos import DemoDataset
+from eyerl.data.frames import FrameSource
 from eyerl.data.objects import SceneObject, disc_sprite, load_objects, paste_sprite
 from eyerl.data.panoramas import PanoramaError, list_panoramas, load_panorama
 from eyerl.memory import reuse_freed_memory
@@ -45,8 +53,11 @@ from eyerl.render import (
 from eyerl.render.sampler import EquirectSampler
 
 from .actions import ACTION_SETS, EyeActionSet
+from .demo_mode import DemoModeConfig, DemoPlayback
+from .specs import eye_specs
 
 Task = Literal["scene_search", "object_search"]
+Mode = Literal["search", "demos"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +98,9 @@ class EyeGymConfig:
     """Everything an EyeGym needs besides its panoramas.
 
     Args:
+        mode: "search" (static panoramas and ``task``) or "demos" (play a demo dataset per
+            ``demos``; ``task``, ``panorama_width``, ``target_fov_deg`` and the sprite options
+            are unused).
         task: "scene_search" (target = a random view of the same panorama, FOV drawn from
             ``target_fov_deg``) or "object_search" (target = a named object from a sidecar, or a
             pasted sprite when the panorama has none).
@@ -99,8 +113,10 @@ class EyeGymConfig:
         sprite_radius_deg: angular radius range of pasted objects.
         pasted_per_panorama: how many sprite placements are baked per panorama (a pool drawn
             from at each reset; each costs one prepared texture in memory).
+        demos: demo-mode playback (speed-up, chunks, frame source).
     """
 
+    mode: Mode = "search"
     task: Task = "scene_search"
     pyramid: FovealPyramid = field(default_factory=FovealPyramid)
     dynamics: EyeDynamics = field(default_factory=EyeDynamics)
@@ -110,8 +126,11 @@ class EyeGymConfig:
     target_fov_deg: tuple[float, float] = (10.0, 65.0)
     sprite_radius_deg: tuple[float, float] = (4.0, 8.0)
     pasted_per_panorama: int = 4
+    demos: DemoModeConfig = field(default_factory=DemoModeConfig)
 
     def __post_init__(self) -> None:
+        if self.mode not in ("search", "demos"):
+            raise ValueError(f"EyeGymConfig: mode must be 'search' or 'demos', got {self.mode!r}")
         if self.episode_steps < 1 or not 0 <= self.paused_steps < self.episode_steps:
             raise ValueError(
                 f"EyeGymConfig: need episode_steps >= 1 and 0 <= paused_steps < episode_steps, got {self}"
@@ -142,41 +161,62 @@ class EyeGym(EnvBase):
     """Batched eye-search environment; see the module docstring for keys and shapes.
 
     Args:
-        panoramas: a folder of equirect images or a list of files.
+        panoramas: search mode: a folder of equirect images or a list of files; demo mode: the
+            dataset (its folder or an opened :class:`eyerl.data.DemoDataset`).
         config: the :class:`EyeGymConfig`.
         batch_size: number of environments B.
         device: where observations live and rendering runs.
         seed: seeds the env's generator (``set_seed`` re-seeds).
+        frames: demo mode only: a prepared frame source (e.g. one cache shared by envs);
+            otherwise one is made per ``config.demos.frames``.
     """
 
     def __init__(
         self,
-        panoramas: str | Path | Sequence[str | Path],
+        panoramas: str | Path | Sequence[str | Path] | DemoDataset,
         config: EyeGymConfig | None = None,
         *,
         batch_size: int = 16,
         device: torch.device | str = "cpu",
         seed: int = 0,
+        frames: FrameSource | None = None,
     ):
         super().__init__(batch_size=torch.Size([batch_size]), device=device)
         self.config = cfg = config or EyeGymConfig()
         if self.device.type == "cpu":
             reuse_freed_memory()  # observations are tens of MB per step: avoid re-faulting them
+        self.rng = torch.Generator().manual_seed(seed)
+        self.sampler: EquirectSampler = sampler_for(cfg.pyramid)
+        self.deltas = cfg.dynamics.action_set.deltas(device="cpu", dtype=torch.float64)
+        self.demos: DemoPlayback | None = None
+        self.files: list[Path] = []
+        self._objects: list[list[SceneObject]] = []  # per texture
+        self._texture_panorama: list[int] = []  # texture -> source panorama
+        if cfg.mode == "demos":
+            if not isinstance(panoramas, (str, Path, DemoDataset)):
+                raise TypeError("EyeGym: demo mode takes one dataset (a folder or a DemoDataset)")
+            self.demos = DemoPlayback(
+                panoramas, cfg.demos, episode_steps=cfg.episode_steps,
+                paused_steps=cfg.paused_steps, batch_size=batch_size, device=self.device,
+                frames=frames,
+            )  # fmt: skip
+        else:
+            if isinstance(panoramas, DemoDataset):
+                raise TypeError("EyeGym: search mode takes panoramas, not a DemoDataset")
+            self._load_panoramas(panoramas)
+        self._make_specs()
+        self._state = self._empty_state()
+
+    def _load_panoramas(self, panoramas: str | Path | Sequence[str | Path]) -> None:
+        cfg = self.config
         self.files = resolve_panoramas(panoramas)
         size = (cfg.panorama_width, cfg.panorama_width // 2)
         images = [load_panorama(f, size=size) for f in self.files]
-        self.rng = torch.Generator().manual_seed(seed)
-        self._objects: list[list[SceneObject]] = []  # per texture
-        self._texture_panorama: list[int] = []  # texture -> source panorama
         if cfg.task == "object_search":
             images = self._object_textures(images)
         else:
             self._texture_panorama = list(range(len(images)))
         self.textures = EquirectTextures.from_images(images, device=self.device)
-        self.sampler: EquirectSampler = sampler_for(cfg.pyramid)
-        self.deltas = cfg.dynamics.action_set.deltas(device="cpu", dtype=torch.float64)
-        self._make_specs()
-        self._state = self._empty_state()
 
     # -- targets ---------------------------------------------------------------------------
 
@@ -249,34 +289,16 @@ class EyeGym(EnvBase):
     # -- specs and state -------------------------------------------------------------------
 
     def _make_specs(self) -> None:
-        b, cfg = self.batch_size, self.config
-        nl, r = cfg.pyramid.levels, cfg.pyramid.resolution
-        bool_spec = Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device)
-        self.observation_spec = Composite(
-            pyramid=Bounded(0.0, 1.0, shape=(*b, nl, 3, r, r), dtype=torch.float32, device=self.device),
-            gaze=Bounded(-1.0, 1.0, shape=(*b, 3), dtype=torch.float32, device=self.device),
-            gaze_angles=Bounded(
-                torch.tensor([-math.pi, -math.pi / 2]).expand(*b, 2),
-                torch.tensor([math.pi, math.pi / 2]).expand(*b, 2),
-                shape=(*b, 2), dtype=torch.float32, device=self.device,
-            ),
-            proprio=Unbounded(shape=(*b, 7), dtype=torch.float32, device=self.device),
-            target_view=Bounded(0.0, 1.0, shape=(*b, 3, r, r), dtype=torch.float32, device=self.device),
-            target_direction=Bounded(-1.0, 1.0, shape=(*b, 3), dtype=torch.float32, device=self.device),
-            target_radius=Bounded(0.0, math.pi, shape=(*b, 1), dtype=torch.float32, device=self.device),
-            paused=bool_spec.clone(),
-            eye_valid=bool_spec.clone(),
-            shape=b, device=self.device,
-        )  # fmt: skip
-        self.action_spec = Categorical(cfg.dynamics.action_set.n, shape=b, device=self.device)
-        self.reward_spec = Unbounded(shape=(*b, 1), dtype=torch.float32, device=self.device)
-        self.done_spec = Composite(
-            done=bool_spec.clone(),
-            terminated=bool_spec.clone(),
-            truncated=bool_spec.clone(),
-            shape=b,
-            device=self.device,
+        b, cfg, dev = self.batch_size, self.config, self.device
+        obs, self.action_spec, self.reward_spec, self.done_spec = eye_specs(
+            b, cfg.pyramid, cfg.dynamics.action_set.n, dev
         )
+        if self.demos is not None:
+            k = self.demos.K
+            obs["demo_joints"] = Unbounded(shape=(*b, 7), dtype=torch.float32, device=dev)
+            obs["demo_chunk"] = Unbounded(shape=(*b, k, 7), dtype=torch.float32, device=dev)
+            obs["demo_chunk_valid"] = Categorical(2, shape=(*b, k), dtype=torch.bool, device=dev)
+        self.observation_spec = obs
 
     def _empty_state(self) -> dict[str, Tensor]:
         n, r = self.batch_size[0], self.config.pyramid.resolution
@@ -299,17 +321,22 @@ class EyeGym(EnvBase):
 
     def _observe(self, done: Tensor) -> TensorDict:
         s, dev = self._state, self.device
-        pyramid = self.sampler(self.textures, s["azimuth"], s["elevation"], s["texture"])
+        if self.demos is not None:
+            frame = self.demos.frame_at(s["step"])
+            textures, index = self.demos.textures(frame)
+        else:
+            textures, index = self.textures, s["texture"]
+        pyramid = self.sampler(textures, s["azimuth"], s["elevation"], index)
         angles = torch.stack((s["azimuth"], s["elevation"]), -1)
         target = s["target_angles"]
         paused = (s["step"] < self.config.paused_steps).unsqueeze(-1)
-        return TensorDict(
+        out = TensorDict(
             {
                 "pyramid": pyramid,
                 "gaze": gaze_direction(s["azimuth"], s["elevation"]).float().to(dev),
                 "gaze_angles": angles.float().to(dev),
                 "proprio": torch.zeros(*self.batch_size, 7, device=dev),
-                "target_view": s["target_view"],
+                "target_view": s["target_view"].clone(),  # reset writes the state in place
                 "target_direction": gaze_direction(target[:, 0], target[:, 1]).float().to(dev),
                 "target_radius": s["target_radius"].float().unsqueeze(-1).to(dev),
                 "paused": paused.to(dev),
@@ -321,6 +348,9 @@ class EyeGym(EnvBase):
             batch_size=self.batch_size,
             device=dev,
         )
+        if self.demos is not None:
+            out.update(self.demos.observe(frame))
+        return out
 
     # -- EnvBase ---------------------------------------------------------------------------
 
@@ -332,7 +362,10 @@ class EyeGym(EnvBase):
         rows = torch.nonzero(mask).squeeze(-1)
         if len(rows):
             s, dyn = self._state, self.config.dynamics
-            tex, angles, radius, fov = self._draw_targets(len(rows))
+            if self.demos is not None:
+                self.demos.reset_rows(rows, self.rng)
+            else:
+                tex, angles, radius, fov = self._draw_targets(len(rows))
             u = torch.rand(len(rows), 2, generator=self.rng, dtype=torch.float64) * 2 - 1
             az = u[:, 0] * math.radians(dyn.start_azimuth_deg)
             el = u[:, 1] * math.radians(dyn.start_elevation_deg)
@@ -342,10 +375,11 @@ class EyeGym(EnvBase):
             az, el = self._clamp_gaze(az, el)
             s["azimuth"][rows], s["elevation"][rows] = az, el
             s["step"][rows] = 0
-            s["texture"][rows] = tex
-            s["target_angles"][rows] = angles
-            s["target_radius"][rows] = radius
-            s["target_view"][rows.to(self.device)] = self._target_views(rows, angles, fov, tex)
+            if self.demos is None:
+                s["texture"][rows] = tex
+                s["target_angles"][rows] = angles
+                s["target_radius"][rows] = radius
+                s["target_view"][rows.to(self.device)] = self._target_views(rows, angles, fov, tex)
         return self._observe(torch.zeros(n, 1, dtype=torch.bool))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -364,7 +398,36 @@ class EyeGym(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.rng.manual_seed(0 if seed is None else seed)
 
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        if self.demos is not None:
+            self.demos.close()
+        super().close(raise_if_closed=raise_if_closed)
+
     @property
     def panorama_of_texture(self) -> list[int]:
         """Source panorama (index into ``files``) of each prepared texture."""
         return list(self._texture_panorama)
+
+    # -- control for evaluation protocols ---------------------------------------------------
+
+    def gaze_angles(self) -> Tensor:
+        """(B, 2) float64 current (azimuth, elevation), rad."""
+        return torch.stack((self._state["azimuth"], self._state["elevation"]), -1)
+
+    def set_targets(self, rows: Tensor, textures: Tensor, angles: Tensor, fov_deg: float) -> None:
+        """Place scene-search targets by hand (evaluation): for each row, the panorama (texture
+        index), the target direction (azimuth, elevation) rad and its view's FOV (deg)."""
+        s = self._state
+        rows = rows.long().cpu()
+        s["texture"][rows] = textures.long().cpu()
+        s["target_angles"][rows] = angles.double().cpu()
+        s["target_radius"][rows] = math.radians(fov_deg) / 2
+        fov = torch.full((len(rows),), float(fov_deg), dtype=torch.float64)
+        s["target_view"][rows.to(self.device)] = self._target_views(
+            rows, s["target_angles"][rows], fov, s["texture"][rows]
+        )
+
+    def refresh(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The current observation (after :meth:`set_targets`), keeping ``tensordict``'s other keys."""
+        done = tensordict.get("done", torch.zeros(*self.batch_size, 1, dtype=torch.bool)).cpu()
+        return tensordict.update(self._observe(done))

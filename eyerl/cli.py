@@ -3,6 +3,11 @@
     eyerl render PANO --azimuth DEG --elevation DEG --fov DEG --size N --out FILE.png
     eyerl render PANO --fisheye --azimuth DEG --out EYE.png            # the eye camera
     eyerl render PANO --pyramid --preset paper --azimuth DEG --out SHEET.png
+    eyerl dataset validate DIR                 # exit 0, or 1 with a list of problems
+    eyerl dataset info DIR
+    eyerl dataset import-eyerobot SRC OUT
+    eyerl dataset import-raw OUT --videos A.mp4 --logs A.csv
+    eyerl dataset synth --background PANO_OR_VIDEO --task reach --episodes N --seed S --out DIR
 
 Degrees at the command line; everything inside is radians (docs/conventions.md).
 """
@@ -13,11 +18,16 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Union
 
 import tyro
 
+from eyerl.data.demos import DemoDataset, check_dataset
+from eyerl.data.importers import ImportConfig, import_eyerobot, import_raw
 from eyerl.data.panoramas import PanoramaError, load_panorama
+from eyerl.data.stats import Parameterization
+from eyerl.data.sync import WiggleSync
+from eyerl.data.synth import SynthConfig, write_synth_dataset
 from eyerl.io import write_image
 from eyerl.render import (
     PYRAMID_PRESETS,
@@ -80,14 +90,175 @@ class RenderCommand:
         return write_image(self.out, image)
 
 
+# -- eyerl dataset ... ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ValidateCommand:
+    """Check a demo dataset: exit 0 if it is sound, else 1 with a list of its problems."""
+
+    dataset: tyro.conf.Positional[Path]
+    """The dataset folder."""
+    deep: bool = True
+    """Also decode every frame and recompute the statistics (--no-deep: headers and tables)."""
+
+    def run(self) -> int:
+        problems = check_dataset(self.dataset, deep=self.deep)
+        if problems:
+            print(f"{self.dataset}: {len(problems)} problem(s):", file=sys.stderr)
+            for p in problems:
+                print(f"  - {p}", file=sys.stderr)
+            return 1
+        ds = DemoDataset.open(self.dataset)
+        print(f"{self.dataset}: valid ({len(ds)} episodes, {sum(ds.frame_counts)} frames)")
+        return 0
+
+
+@dataclass(frozen=True)
+class InfoCommand:
+    """Describe a demo dataset: format, episodes, frames, joint ranges, statistics."""
+
+    dataset: tyro.conf.Positional[Path]
+    """The dataset folder."""
+
+    def run(self) -> int:
+        ds = DemoDataset.open(self.dataset)
+        m = ds.meta
+        n = sum(ds.frame_counts)
+        w, h = ds.size
+        print(f"dataset     {ds.root}")
+        print(f"format      eyerl.demos version {m.version}")
+        print(f"description {m.description}")
+        print(f"episodes    {len(ds)} ({n} frames, {n / m.fps:.1f} s at {m.fps:.3f} fps, {w}x{h})")
+        print(f"chunks      K = {m.chunk_length}, {m.parameterization}")
+        print(f"targets     {'per-frame annotations' if m.has_targets else 'none'}")
+        print("T_eye_urbase " + "; ".join(" ".join(f"{x:+.3f}" for x in r) for r in m.T_eye_urbase))
+        print("state       min      max      mean     std")
+        a = m.stats.absolute
+        for i, name in enumerate(m.joint_names):
+            print(
+                f"  {name:<20} {a.min[i]:+.3f}  {a.max[i]:+.3f}  {a.mean[i]:+.3f}  {a.std[i]:.3f}"
+            )
+        for e in m.episodes:
+            print(f"  episode {e.name}: {e.frames} frames, {e.video}")
+        return 0
+
+
+@dataclass(frozen=True)
+class ImportEyeRobotCommand:
+    """Import demos in the released EyeRobot layout (downsampled.mp4 + downsampled_*_joint_data.h5)."""
+
+    src: tyro.conf.Positional[Path]
+    """Folder holding one sub-folder per demo."""
+    out: tyro.conf.Positional[Path]
+    """The dataset folder to create."""
+    chunk_length: int = 30
+    """Frames per action chunk (K)."""
+    parameterization: Parameterization = "absolute"
+    """Chunk actions: absolute joints or relative to the current state."""
+    T_eye_urbase: tuple[float, ...] = ImportConfig().T_eye_urbase
+    """Mounting transform, 16 numbers row-major (UR base -> eye frame, metres)."""
+    overwrite: bool = False
+    """Replace an existing dataset at OUT."""
+
+    def run(self) -> Path:
+        cfg = ImportConfig(self.chunk_length, self.parameterization, self.T_eye_urbase)
+        return import_eyerobot(self.src, self.out, cfg, overwrite=self.overwrite)
+
+
+@dataclass(frozen=True)
+class ImportRawCommand:
+    """Import raw captures: a 360 video and a joint-log CSV per episode, synced by the wiggle."""
+
+    out: tyro.conf.Positional[Path]
+    """The dataset folder to create."""
+    videos: tuple[Path, ...]
+    """One 360 video per episode."""
+    logs: tuple[Path, ...]
+    """One joint log (CSV: timestamp,q0..q5[,gripper]) per video."""
+    offsets_s: tuple[float, ...] | None = None
+    """Known offsets (log time = video time + offset), seconds; skips the wiggle sync."""
+    wiggle_joint: int = 4
+    """0-based index of the joint wiggled at the start (4: wrist 2)."""
+    chunk_length: int = 30
+    """Frames per action chunk (K)."""
+    parameterization: Parameterization = "absolute"
+    """Chunk actions: absolute joints or relative to the current state."""
+    overwrite: bool = False
+    """Replace an existing dataset at OUT."""
+
+    def run(self) -> Path:
+        cfg = ImportConfig(self.chunk_length, self.parameterization)
+        offsets = list(self.offsets_s) if self.offsets_s is not None else None
+        out, found = import_raw(
+            list(self.videos), list(self.logs), self.out, cfg,
+            sync=WiggleSync(joint=self.wiggle_joint), offsets_s=offsets, overwrite=self.overwrite,
+        )  # fmt: skip
+        for video, offset in zip(self.videos, found, strict=True):
+            print(f"{video}: log time = video time {offset:+.4f} s")
+        return out
+
+
+@dataclass(frozen=True)
+class SynthCommand:
+    """Write a synthetic reaching dataset from a real panorama or 360 video."""
+
+    background: Path
+    """Equirect panorama (JPEG/PNG/HDR) or 360 video."""
+    out: Path
+    """The dataset folder to create."""
+    task: Literal["reach"] = "reach"
+    """Scripted task: hover the tool above a target that moves every few seconds."""
+    episodes: int = 4
+    """Number of episodes."""
+    seed: int = 0
+    """Fixes the dataset: the same seed writes the same dataset."""
+    seconds: float = 10.0
+    """Length of each episode."""
+    width: int = 512
+    """Width of the written videos (height = width / 2)."""
+    overwrite: bool = False
+    """Replace an existing dataset at OUT."""
+
+    def run(self) -> Path:
+        cfg = SynthConfig(
+            task=self.task,
+            episodes=self.episodes,
+            seed=self.seed,
+            seconds=self.seconds,
+            width=self.width,
+        )
+        return write_synth_dataset(self.background, self.out, cfg, overwrite=self.overwrite)
+
+
+DatasetCommand = Annotated[
+    Union[  # noqa: UP007 (tyro reads the Union's members as subcommands)
+        Annotated[ValidateCommand, tyro.conf.subcommand("validate")],
+        Annotated[InfoCommand, tyro.conf.subcommand("info")],
+        Annotated[ImportEyeRobotCommand, tyro.conf.subcommand("import-eyerobot")],
+        Annotated[ImportRawCommand, tyro.conf.subcommand("import-raw")],
+        Annotated[SynthCommand, tyro.conf.subcommand("synth")],
+    ],
+    tyro.conf.subcommand(
+        "dataset", description="Demo datasets: validate, inspect, import, synthesise."
+    ),
+]
+Command = Union[  # noqa: UP007
+    Annotated[RenderCommand, tyro.conf.subcommand("render")],
+    DatasetCommand,
+]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``eyerl`` command."""
-    cmd = tyro.extras.subcommand_cli_from_dict({"render": RenderCommand}, args=argv, prog="eyerl")
+    cmd = tyro.cli(Command, args=argv, prog="eyerl")
     try:
         out = cmd.run()
-    except (PanoramaError, ValueError) as err:
+    except (PanoramaError, ValueError) as err:  # DatasetError is a ValueError
         print(f"eyerl: error: {err}", file=sys.stderr)
         return 2
+    if isinstance(out, int):
+        return out
     print(f"wrote {out}")
     return 0
 
