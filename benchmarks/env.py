@@ -6,14 +6,15 @@ Usage:
 
 Workload (issue #3): B = 16 environments, the paper's pyramid (L = 4, R = 224), scene search on
 the shipped real panoramas at 2048x1024, random actions, the truncated-distance reward. The
-renderer alone renders the same gazes with the same sampler. Both run after a warm-up that
-fills the per-elevation map cache. Prints a Markdown table, then, as its last line, one JSON
+renderer alone renders the same gazes with the same sampler. Both run after the per-elevation
+map cache is filled over the env's elevation range (steady state of a long run). Prints a Markdown table, then, as its last line, one JSON
 object with the figures.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 
@@ -50,9 +51,15 @@ def main(cfg: Config) -> None:
         torch.randint(env.action_spec.n, (cfg.batch,), generator=gen) for _ in range(2 * cfg.steps)
     ]
 
+    # Steady state: fill the per-elevation map cache over the whole elevation range first (a
+    # long training run visits them all), so neither side below pays one-off map builds.
+    cache = base.sampler.cache(base.textures)
+    lo, hi = (math.radians(x) for x in base.config.dynamics.elevation_limits_deg)
+    for k in range(math.floor(lo / cache.step) - 1, math.ceil(hi / cache.step) + 2):
+        cache.get(k)
     td = env.reset()
     gazes = []
-    for i in range(cfg.steps):  # warm-up: fills the map cache for the visited elevations
+    for i in range(cfg.steps):  # warm-up
         td["action"] = actions[i]
         td = env.step(td)["next"]
     t0 = time.perf_counter()

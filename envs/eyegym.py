@@ -336,7 +336,7 @@ class EyeGym(EnvBase):
                 "gaze": gaze_direction(s["azimuth"], s["elevation"]).float().to(dev),
                 "gaze_angles": angles.float().to(dev),
                 "proprio": torch.zeros(*self.batch_size, 7, device=dev),
-                "target_view": s["target_view"].clone(),  # reset writes the state in place
+                "target_view": s["target_view"],  # never written in place: see _set_target_views
                 "target_direction": gaze_direction(target[:, 0], target[:, 1]).float().to(dev),
                 "target_radius": s["target_radius"].float().unsqueeze(-1).to(dev),
                 "paused": paused.to(dev),
@@ -379,7 +379,7 @@ class EyeGym(EnvBase):
                 s["texture"][rows] = tex
                 s["target_angles"][rows] = angles
                 s["target_radius"][rows] = radius
-                s["target_view"][rows.to(self.device)] = self._target_views(rows, angles, fov, tex)
+                self._set_target_views(rows, self._target_views(rows, angles, fov, tex))
         return self._observe(torch.zeros(n, 1, dtype=torch.bool))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -423,9 +423,16 @@ class EyeGym(EnvBase):
         s["target_angles"][rows] = angles.double().cpu()
         s["target_radius"][rows] = math.radians(fov_deg) / 2
         fov = torch.full((len(rows),), float(fov_deg), dtype=torch.float64)
-        s["target_view"][rows.to(self.device)] = self._target_views(
-            rows, s["target_angles"][rows], fov, s["texture"][rows]
+        self._set_target_views(
+            rows, self._target_views(rows, s["target_angles"][rows], fov, s["texture"][rows])
         )
+
+    def _set_target_views(self, rows: Tensor, views: Tensor) -> None:
+        """Copy-on-write: observations hand out the state's tensor without copying it each step,
+        so a change makes a new tensor instead of writing into one that past steps still hold."""
+        target_view = self._state["target_view"].clone()
+        target_view[rows.to(self.device)] = views
+        self._state["target_view"] = target_view
 
     def refresh(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The current observation (after :meth:`set_targets`), keeping ``tensordict``'s other keys."""

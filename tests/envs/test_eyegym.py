@@ -243,3 +243,12 @@ def test_sidecar_objects_are_the_targets(tmp_path, panoramas_dir):
     td = env.reset()
     az = torch.rad2deg(torch.atan2(td["target_direction"][:, 1], td["target_direction"][:, 0]))
     assert {round(float(a)) for a in az} <= {40, -120}
+
+
+def test_observations_are_not_rewritten_by_later_resets(pano_files):
+    # A rollout across an episode boundary keeps each step's own target view.
+    env = small_env(pano_files, batch_size=2, episode_steps=3)
+    td = env.rollout(6, break_when_any_done=False)
+    views = td["target_view"]
+    assert torch.equal(views[:, 0], views[:, 2])  # one episode, one target
+    assert not torch.equal(views[:, 0], views[:, 3])  # the next episode drew a new one
