@@ -30,6 +30,7 @@ from .lk_tech import LKCanCodec, LKSerialCodec
 from .motor_model import MotorModel, SimMotorConfig
 from .motor_sim import Fault, SimulatedMotors
 from .robotiq import RobotiqError, RobotiqGripper
+from .servo_loop import ServoFault, ServoLoop
 from .transports import (
     CanTransport,
     LinkError,
@@ -76,6 +77,8 @@ __all__ = [
     "RobotiqGripper",
     "SerialCodec",
     "SerialTransport",
+    "ServoFault",
+    "ServoLoop",
     "SimMotorConfig",
     "SimulatedMotors",
     "TransportError",

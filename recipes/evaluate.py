@@ -13,7 +13,6 @@ DIR/gaze_path.png. Actions are sampled (not argmax), as in training.
 from __future__ import annotations
 
 import dataclasses
-import json
 import statistics
 import sys
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ import tyro
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from eyerl.data import assets_dir, list_panoramas, load_panorama
-from eyerl.envs import ACTION_SETS, make_search_env
+from eyerl.envs import make_search_env
 from eyerl.eval import (
     SceneSearchProtocol,
     plot_gaze_path,
@@ -34,10 +33,9 @@ from eyerl.eval import (
     summarize,
     write_results,
 )
-from eyerl.models import PRESETS as MODELS
 from eyerl.models import make_eye_operator
-from eyerl.train import make_checkpoint
 from eyerl.train.checkpoint import latest
+from eyerl.train.loading import load_fort
 
 HELD_OUT = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
 
@@ -57,25 +55,8 @@ class SceneSearchEval:
     panorama_width: int = 1024
 
 
-def load_eye(checkpoint: Path):
-    """Rebuild the run's FoRT from its config.json and load the weights (weights_only)."""
-    path = latest(checkpoint)
-    run_dir = path.parent.parent if path.parent.name == "checkpoints" else path.parent
-    config_file = run_dir / "config.json"
-    if not config_file.exists():
-        raise FileNotFoundError(
-            f"{config_file}: the run's config is missing (is {checkpoint} a recipe's run directory?)"
-        )
-    run = json.loads(config_file.read_text())
-    n_actions = ACTION_SETS[run["action_set"]].n
-    fort = dataclasses.replace(MODELS[run["model"]], n_actions=n_actions).setup()
-    make_checkpoint(fort=fort).load(path, components=["fort"])
-    fort.eval()
-    return fort, run
-
-
 def scene_search(cfg: SceneSearchEval) -> dict:
-    fort, run = load_eye(cfg.checkpoint)
+    fort, run = load_fort(cfg.checkpoint)
     files = list_panoramas(cfg.panoramas) if cfg.panoramas else [assets_dir() / n for n in HELD_OUT]
     protocol = SceneSearchProtocol()
     steps = 24 * protocol.steps_per_target

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import torch
 
+from eyerl.train.loading import load_fort
+
 RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 
 
@@ -23,8 +25,7 @@ def load(name: str):
 
 
 def fort_weights(run_dir: Path) -> torch.Tensor:
-    ev = load("evaluate")
-    fort, _ = ev.load_eye(run_dir)
+    fort, _ = load_fort(run_dir)
     return torch.cat([p.detach().flatten() for p in fort.parameters()])
 
 
@@ -73,3 +74,17 @@ def test_smoke_resume_and_evaluate(tmp_path):
         and (out / "exact_match_grid.png").exists()
         and (out / "gaze_path.png").exists()
     )
+
+
+def test_smoke_policy_drives_the_real_robot_env_on_fakes(tmp_path):
+    # The scene-search recipe's smoke checkpoint runs unchanged for 100 steps on the real-robot
+    # env (simulated motors on a virtual CAN bus, a camera rendering a panorama).
+    ss = load("scene_search")
+    run = tmp_path / "run"
+    ss.main(dataclasses.replace(ss.PRESETS["smoke"], out=run, iterations=1))
+    deploy = load("deploy")
+    log = tmp_path / "gaze.csv"
+    gazes = deploy.main(deploy.DeployConfig(eye=run, backend="fake", steps=100, pace=False, log=log))
+    assert len(gazes) == 100
+    assert len({(round(a, 3), round(e, 3)) for a, e in gazes}) > 5  # the eye moved
+    assert len(log.read_text().splitlines()) == 101
