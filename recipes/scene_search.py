@@ -1,7 +1,8 @@
 """Scene search (the paper's appendix): PPO teaches the eye to find a target view.
 
 Each episode shows the eye a random view of the same panorama (10-65 deg FOV) as its target;
-the truncated-distance reward pays for bringing it into the centre of the eye's view.
+the truncated-distance reward pays for bringing it into the centre of the eye's view. The same
+loop trains object search (``--task object_search``; recipes/avp_pretrain.py holds its presets).
 
 Usage:
     python recipes/scene_search.py --preset smoke --out runs/smoke
@@ -44,11 +45,15 @@ HELD_OUT = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
 
 
 @dataclass(frozen=True)
-class SceneSearchConfig:
+class SearchConfig:
     """A scene-search run. Presets below; any field can be overridden on the command line."""
 
     out: Path = Path("runs/scene_search")
     """Run directory."""
+    task: Literal["scene_search", "object_search"] = "scene_search"
+    """Scene search (target = a random view) or object search (AVP: named or pasted objects)."""
+    reward: Literal["truncated_distance", "angle"] = "truncated_distance"
+    """The paper's truncated distance, or the released code's clamp(1 - angle / 50 deg)."""
     model: Literal["tiny", "cpu-demo", "paper", "release", "no-fovea"] = "cpu-demo"
     """FoRT preset (its pyramid is the env's)."""
     panoramas: tuple[Path, ...] = tuple(assets_dir() / n for n in TRAIN)
@@ -70,8 +75,8 @@ class SceneSearchConfig:
     device: str = "cpu"
 
 
-_BASE = SceneSearchConfig()
-PRESETS: dict[str, SceneSearchConfig] = {
+_BASE = SearchConfig()
+PRESETS: dict[str, SearchConfig] = {
     "smoke": dataclasses.replace(
         _BASE, model="tiny", batch_size=2, episode_steps=8, iterations=2, panorama_width=256,
         ppo=PPOConfig(epochs=1, minibatch_episodes=1), checkpoint_every=1,
@@ -88,9 +93,9 @@ PRESETS: dict[str, SceneSearchConfig] = {
 }  # fmt: skip
 
 
-def make_env(cfg: SceneSearchConfig, fort):
+def make_env(cfg: SearchConfig, fort):
     env = make_search_env(
-        list(cfg.panoramas), batch_size=cfg.batch_size, task="scene_search", device=cfg.device,
+        list(cfg.panoramas), batch_size=cfg.batch_size, task=cfg.task, reward=cfg.reward, device=cfg.device,
         seed=cfg.seed, pyramid=fort.config.pyramid, episode_steps=cfg.episode_steps,
         panorama_width=cfg.panorama_width, action_set=cfg.action_set, continuous_start=not cfg.lattice,
     )  # fmt: skip
@@ -99,7 +104,7 @@ def make_env(cfg: SceneSearchConfig, fort):
     return env
 
 
-def main(cfg: SceneSearchConfig) -> Path:
+def main(cfg: SearchConfig) -> Path:
     torch.manual_seed(cfg.seed)
     cfg.out.mkdir(parents=True, exist_ok=True)
     (cfg.out / "config.json").write_text(
@@ -129,11 +134,11 @@ def main(cfg: SceneSearchConfig) -> Path:
     rotate = rotation(cfg.out)
     if cfg.resume:
         ckpt.load(latest(cfg.out))
-    logger = CSVLogger(exp_name="scene_search", log_dir=str(cfg.out / "log"))
+    logger = CSVLogger(exp_name=cfg.task, log_dir=str(cfg.out / "log"))
 
     # The loop: collect whole episodes, update the eye, log, checkpoint.
     start = progress["iteration"]
-    bar = tqdm(total=cfg.iterations, initial=start, desc="scene search", unit="it")
+    bar = tqdm(total=cfg.iterations, initial=start, desc=cfg.task.replace("_", " "), unit="it")
     batches = iter(collector)
     for it in range(start, cfg.iterations):
         t0 = time.perf_counter()
@@ -153,7 +158,7 @@ def main(cfg: SceneSearchConfig) -> Path:
     return latest(cfg.out)
 
 
-def _n_actions(cfg: SceneSearchConfig) -> int:
+def _n_actions(cfg: SearchConfig) -> int:
     from eyerl.envs import ACTION_SETS
 
     return ACTION_SETS[cfg.action_set].n

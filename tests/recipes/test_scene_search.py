@@ -84,7 +84,22 @@ def test_smoke_policy_drives_the_real_robot_env_on_fakes(tmp_path):
     ss.main(dataclasses.replace(ss.PRESETS["smoke"], out=run, iterations=1))
     deploy = load("deploy")
     log = tmp_path / "gaze.csv"
-    gazes = deploy.main(deploy.DeployConfig(eye=run, backend="fake", steps=100, pace=False, log=log))
+    gazes = deploy.main(
+        deploy.DeployConfig(eye=run, backend="fake", steps=100, pace=False, log=log)
+    )
     assert len(gazes) == 100
     assert len({(round(a, 3), round(e, 3)) for a, e in gazes}) > 5  # the eye moved
     assert len(log.read_text().splitlines()) == 101
+
+
+def test_avp_object_search_smoke(tmp_path):
+    sys.path.insert(0, str(RECIPES))  # avp_pretrain imports the shared loop from scene_search
+    try:
+        avp = load("avp_pretrain")
+    finally:
+        sys.path.remove(str(RECIPES))
+    cfg = dataclasses.replace(avp.PRESETS["smoke"], out=tmp_path / "avp")
+    assert cfg.task == "object_search"
+    path = avp.main(cfg)
+    assert path.exists()
+    assert json.loads((tmp_path / "avp" / "config.json").read_text())["task"] == "object_search"

@@ -1,0 +1,31 @@
+"""Active visual pretraining (AVP) by object search: PPO teaches the eye to find objects.
+
+Targets are named objects from a panorama's sidecar (``<stem>.objects.json``) or, where a
+panorama has none, synthetic sprites pasted at known directions; the policy is conditioned on a
+view of the target and paid by the truncated-distance reward. The loop is scene_search.py's
+(one loop for both search tasks); this file holds the object-search presets.
+
+Usage:
+    python recipes/avp_pretrain.py --preset smoke --out runs/avp_smoke
+    python recipes/avp_pretrain.py --preset cpu-demo --out runs/avp
+    python recipes/avp_pretrain.py --preset release --out runs/avp --resume
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from scene_search import PRESETS as SEARCH_PRESETS
+from scene_search import SearchConfig, main
+
+from eyerl.train.cli import preset_cli
+
+PRESETS: dict[str, SearchConfig] = {
+    name: dataclasses.replace(cfg, task="object_search", out=cfg.out.with_name("avp"))
+    for name, cfg in SEARCH_PRESETS.items()
+}
+# The released AVP: 10 envs, 100-step rollouts, the angle reward, 25 actions.
+PRESETS["release"] = dataclasses.replace(PRESETS["release"], reward="angle", episode_steps=100)
+
+if __name__ == "__main__":
+    main(preset_cli(PRESETS, default="cpu-demo"))
