@@ -114,7 +114,7 @@ def main(cfg: SearchConfig) -> Path:
     # The model, the env (sharing the model's frozen backbone for its feature cache), the learner.
     fort = dataclasses.replace(MODELS[cfg.model], n_actions=_n_actions(cfg)).setup().to(cfg.device)
     env = make_env(cfg, fort)
-    eye = make_eye_operator(fort)
+    eye = make_eye_operator(fort, precomputed_features=True)  # the env's feature cache feeds it
     actor, critic = eye.get_policy_operator(), eye.get_value_operator()
     learner = PPOLearner(actor, critic, cfg.ppo, total_iterations=cfg.iterations)
     frames = cfg.batch_size * cfg.episode_steps  # whole, aligned episodes per batch

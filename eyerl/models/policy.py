@@ -43,14 +43,19 @@ class FoRTTrunk(TensorDictModuleBase):
     "target_view", "is_init" and "pyramid_features" are optional inputs.
     """
 
-    def __init__(self, fort: FoRT, streams: tuple[str, ...] = ("eye",)):
+    def __init__(
+        self, fort: FoRT, streams: tuple[str, ...] = ("eye",), *, precomputed_features: bool = False
+    ):
         super().__init__()
         if not streams or set(streams) - set(STREAM_KEYS):
             raise ValueError(
                 f"FoRTTrunk: streams must be a non-empty subset of {tuple(STREAM_KEYS)}"
             )
         self.fort, self.streams = fort, streams
-        self.in_keys = list(OBSERVATION_KEYS)
+        # With precomputed features (an env transform writes "pyramid_features"), the trunk reads
+        # those instead of the raw pyramid: callers that select in_keys (GAE) then pass them on.
+        keys = list(OBSERVATION_KEYS)
+        self.in_keys = ["pyramid_features", *keys[1:]] if precomputed_features else keys
         self.out_keys = [STREAM_KEYS[s] for s in streams]
         self.state: StepState | None = None
 
@@ -73,13 +78,19 @@ class FoRTTrunk(TensorDictModuleBase):
         return tensordict
 
 
-def make_eye_operator(fort: FoRT, *, with_hand: bool = False) -> ActorValueOperator:
+def make_eye_operator(
+    fort: FoRT, *, with_hand: bool = False, precomputed_features: bool = False
+) -> ActorValueOperator:
     """The eye as an ActorValueOperator: shared trunk, Categorical actor over the eye actions
     ("logits" -> "action" (...,) int64 and "action_log_prob"), value head ("state_value" (..., 1)).
 
     ``with_hand`` also runs the hand in the trunk (deployment: one backbone pass for both).
+    ``precomputed_features`` reads "pyramid_features" (written by an env transform such as
+    ``eyerl.train.features.PyramidFeatures``) instead of running the backbone on "pyramid".
     """
-    trunk = FoRTTrunk(fort, ("eye", "hand") if with_hand else ("eye",))
+    trunk = FoRTTrunk(
+        fort, ("eye", "hand") if with_hand else ("eye",), precomputed_features=precomputed_features
+    )
     logits = TensorDictModule(fort.eye_logits, in_keys=["eye_hidden"], out_keys=["logits"])
     actor = ProbabilisticActor(
         logits,
