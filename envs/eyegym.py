@@ -314,6 +314,11 @@ class EyeGym(EnvBase):
 
     def _clamp_gaze(self, az: Tensor, el: Tensor) -> tuple[Tensor, Tensor]:
         dyn = self.config.dynamics
+        if not dyn.continuous_start:
+            # Snap to the lattice so rounding never drifts: a revisited gaze renders exactly the
+            # same pixels (content-keyed feature caches then hit). Limits still win below.
+            step = math.radians(min(dyn.action_set.steps_deg))
+            az, el = torch.round(az / step) * step, torch.round(el / step) * step
         lim = math.radians(dyn.azimuth_limit_deg)
         az = wrap_angle(az) if dyn.azimuth_limit_deg >= 180 else az.clamp(-lim, lim)
         lo, hi = (math.radians(x) for x in dyn.elevation_limits_deg)

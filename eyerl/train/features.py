@@ -30,15 +30,25 @@ class PyramidFeatures(Transform):
         backbone: crops (n, 3, R, R) -> tokens (n, G*G, C), run under no_grad.
         tokens, channels: G*G and C (for the spec).
         max_entries: cache size in crops (least recently used dropped); 0 disables caching.
+        drop_pixels: remove "pyramid" once its features are computed, so collected batches hold
+            the (much smaller) features only.
     """
 
-    def __init__(self, backbone: FeatureFn, tokens: int, channels: int, max_entries: int = 200_000):
+    def __init__(
+        self,
+        backbone: FeatureFn,
+        tokens: int,
+        channels: int,
+        max_entries: int = 100_000,
+        drop_pixels: bool = True,
+    ):
         super().__init__(in_keys=["pyramid"], out_keys=["pyramid_features"])
         self._backbone = [
             backbone
         ]  # a list: keep the (trainer-owned) backbone out of the env's modules
         self.tokens, self.channels = tokens, channels
         self.max_entries = max_entries
+        self.drop_pixels = drop_pixels
         self._cache: OrderedDict[bytes, Tensor] = OrderedDict()
         self.hits = self.misses = 0
 
@@ -73,6 +83,8 @@ class PyramidFeatures(Transform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         next_tensordict["pyramid_features"] = self.features(next_tensordict["pyramid"])
+        if self.drop_pixels:
+            del next_tensordict["pyramid"]
         return next_tensordict
 
     def _reset(
@@ -86,4 +98,6 @@ class PyramidFeatures(Transform):
         observation_spec["pyramid_features"] = Unbounded(
             shape=(*b, nl, self.tokens, self.channels), dtype=torch.float32, device=pyr.device
         )
+        if self.drop_pixels:
+            del observation_spec["pyramid"]
         return observation_spec
