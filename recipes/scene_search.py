@@ -16,6 +16,7 @@ RUN_DIR/log/ (CSV) and RUN_DIR/config.json. Evaluate with recipes/evaluate.py.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import time
 from dataclasses import dataclass, field
@@ -143,8 +144,11 @@ def main(cfg: SearchConfig) -> Path:
     for it in range(start, cfg.iterations):
         t0 = time.perf_counter()
         batch = next(batches)
+        reward = float(batch["next", "reward"].mean())
         metrics = learner.update(batch)
-        metrics["reward"] = float(batch["next", "reward"].mean())
+        del batch
+        gc.collect()  # the batch's TensorDicts sit in reference cycles: free them now, not GBs later
+        metrics["reward"] = reward
         metrics["frames_per_s"] = frames / (time.perf_counter() - t0)
         for key, value in metrics.items():
             logger.log_scalar(key, value, step=it)
