@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from itertools import islice
@@ -29,6 +28,7 @@ import torch
 from eyerl.data.demos import METADATA_FILE, DemoDataset
 from eyerl.data.frames import AtlasFrames, FrameSource, StreamingFrames, frame_atlas
 from eyerl.data.video import DatasetError, iter_frames
+from eyerl.io import atomic_path, write_bytes
 from eyerl.render.texture import AtlasLayout
 
 CACHE_FORMAT = "eyerl.frame-cache"
@@ -69,9 +69,7 @@ def build_frame_cache(
     shape = (3, sum(counts), lay.atlas_height, lay.atlas_width)
     cache_dir.mkdir(parents=True, exist_ok=True)
     data_path, header_path = _paths(cache_dir, (w, h))
-    fd, tmp = tempfile.mkstemp(prefix=f".{data_path.name}.", dir=cache_dir)
-    os.close(fd)
-    try:
+    with atomic_path(data_path) as tmp:
         mm = np.memmap(tmp, dtype=np.uint8, mode="w+", shape=shape)
         i = 0
         with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
@@ -94,10 +92,6 @@ def build_frame_cache(
                     )
         mm.flush()
         del mm
-        os.replace(tmp, data_path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     header = {
         "format": CACHE_FORMAT,
         "version": CACHE_VERSION,
@@ -107,10 +101,7 @@ def build_frame_cache(
         "frame_counts": counts,
         "fingerprint": fingerprint(dataset),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{header_path.name}.", dir=cache_dir)
-    with os.fdopen(fd, "w") as f:
-        json.dump(header, f)
-    os.replace(tmp, header_path)
+    write_bytes(header_path, json.dumps(header).encode())
     return data_path
 
 

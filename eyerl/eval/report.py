@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -15,21 +13,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+from eyerl.io import atomic_path, write_bytes
 
 
 def markdown_table(results: Mapping[str, Mapping[str, float]]) -> str:
-    """Rows = methods, columns = metrics; floats as percentages when named like a rate."""
+    """Rows = methods, columns = metrics (mean, with ± std where a "<metric>_std" exists)."""
     methods = list(results)
     metrics = sorted({k for m in methods for k in results[m] if not k.endswith("_std")})
     lines = ["| method | " + " | ".join(metrics) + " |", "|---|" + "---:|" * len(metrics)]
@@ -52,8 +40,8 @@ def write_results(
     """DIR/results.json (the methods' metrics, plus ``extra`` under "meta") and DIR/results.md."""
     out = Path(out_dir)
     payload = {**{k: dict(v) for k, v in results.items()}, "meta": dict(extra or {})}
-    _atomic_write(out / "results.json", json.dumps(payload, indent=2, allow_nan=True).encode())
-    _atomic_write(out / "results.md", markdown_table(results).encode())
+    write_bytes(out / "results.json", json.dumps(payload, indent=2, allow_nan=True).encode())
+    write_bytes(out / "results.md", markdown_table(results).encode())
     return out / "results.json"
 
 
@@ -101,13 +89,9 @@ def plot_gaze_path(
 
 
 def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=100)
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=100)
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
     return path
