@@ -37,6 +37,18 @@ def _half_extent(camera: Camera, crop_px: float | None) -> tuple[float, float]:
     return min(crop_px, camera.width) / 2, min(crop_px, camera.height) / 2
 
 
+def _image_offsets(
+    direction: Tensor, azimuth: Tensor, elevation: Tensor, camera: Camera, crop_px: float | None
+) -> tuple[Tensor, Tensor, Tensor, Tensor, float, float]:
+    """Camera-frame directions, their pixel offsets (du, dv) from the image centre, whether they
+    are in view, and the view's half extents (px)."""
+    d = to_camera(direction.double(), azimuth.double(), elevation.double())
+    u, v, ok = camera.project(d)
+    hw, hh = _half_extent(camera, crop_px)
+    du, dv = u - (camera.width / 2 - 0.5), v - (camera.height / 2 - 0.5)
+    return d, du, dv, ok & (du.abs() <= hw) & (dv.abs() <= hh), hw, hh
+
+
 def in_view(
     direction: Float[Tensor, "B 3"],
     azimuth: Float[Tensor, " B"],
@@ -46,11 +58,7 @@ def in_view(
 ) -> Bool[Tensor, " B"]:
     """True where the world direction lands on the sensor (or inside the centred square crop
     of side ``crop_px`` eye pixels, e.g. one foveal-pyramid level)."""
-    d = to_camera(direction.double(), azimuth.double(), elevation.double())
-    u, v, ok = camera.project(d)
-    hw, hh = _half_extent(camera, crop_px)
-    du, dv = u - (camera.width / 2 - 0.5), v - (camera.height / 2 - 0.5)
-    return ok & (du.abs() <= hw) & (dv.abs() <= hh)
+    return _image_offsets(direction, azimuth, elevation, camera, crop_px)[3]
 
 
 def centredness(
@@ -66,16 +74,12 @@ def centredness(
     The edge is taken along the line from the image centre through the target's pixel, so
     the value is continuous and monotone in the angle along every direction.
     """
-    d = to_camera(direction.double(), azimuth.double(), elevation.double())
-    u, v, _ = camera.project(d)
+    d, du, dv, inside, hw, hh = _image_offsets(direction, azimuth, elevation, camera, crop_px)
     cx, cy = camera.width / 2 - 0.5, camera.height / 2 - 0.5
-    hw, hh = _half_extent(camera, crop_px)
-    du, dv = u - cx, v - cy
     scale = torch.minimum(hw / du.abs().clamp_min(1e-9), hh / dv.abs().clamp_min(1e-9))
     edge, _ = camera.pixel_rays(cx + du * scale, cy + dv * scale)
     optical_axis = d.new_tensor([0.0, 0.0, 1.0]).expand_as(d)
     theta = angle_between(optical_axis, d)
     theta_edge = angle_between(optical_axis, edge).clamp_min(1e-9)
     value = (1 - theta / theta_edge).clamp(0, 1)
-    inside = in_view(direction, azimuth, elevation, camera, crop_px)
     return torch.where(inside, value, torch.zeros_like(value)).to(direction.dtype)
