@@ -8,6 +8,7 @@
     eyerl dataset import-eyerobot SRC OUT
     eyerl dataset import-raw OUT --videos A.mp4 --logs A.csv
     eyerl dataset synth --background PANO_OR_VIDEO --task reach --episodes N --seed S --out DIR
+    eyerl view [--panorama PATH] [--data DATASET_DIR] [--checkpoint RUN_DIR] [--port N] [--host ADDR]
 
 Degrees at the command line; everything inside is radians (docs/conventions.md).
 """
@@ -18,7 +19,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import TYPE_CHECKING, Annotated, Literal, Union
 
 import tyro
 
@@ -38,6 +39,9 @@ from eyerl.render import (
     render_pyramid,
 )
 from eyerl.render.sheet import contact_sheet
+
+if TYPE_CHECKING:
+    from eyerl.viewer import ViewerConfig
 
 
 @dataclass(frozen=True)
@@ -243,9 +247,48 @@ DatasetCommand = Annotated[
         "dataset", description="Demo datasets: validate, inspect, import, synthesise."
     ),
 ]
+
+
+@dataclass(frozen=True)
+class ViewCommand:
+    """Watch the eye in the browser: a viser app over a panorama or a demo dataset."""
+
+    panorama: Path | None = None
+    """An equirect image or a folder of them (default: the panoramas shipped with eyerl)."""
+    data: Path | None = None
+    """A demo dataset folder: demo mode (the video plays, the UR5e follows the demo)."""
+    checkpoint: Path | None = None
+    """A run directory (or a folder of them, or one checkpoint); without it an untrained policy runs."""
+    model: Literal["cpu-demo", "tiny", "paper", "release", "no-fovea"] = "cpu-demo"
+    """FoRT preset of the untrained policy."""
+    port: int = 8080
+    """Port to listen on (the next free one if taken)."""
+    host: str | None = None
+    """Address to listen on; default 127.0.0.1. Naming another here allows listening beyond this machine."""
+    paused: bool = False
+    """Start paused."""
+
+    def config(self) -> ViewerConfig:
+        from eyerl.viewer import SessionConfig, ViewerConfig
+
+        session = SessionConfig(panorama=self.panorama, data=self.data, model=self.model)
+        return ViewerConfig(
+            session=session, checkpoint=self.checkpoint, port=self.port,
+            host=self.host or "127.0.0.1", allow_remote=self.host is not None,
+            play_on_start=not self.paused,
+        )  # fmt: skip
+
+    def run(self) -> int:
+        from eyerl.viewer import GazeViewer
+
+        GazeViewer(self.config()).serve_forever()
+        return 0
+
+
 Command = Union[  # noqa: UP007
     Annotated[RenderCommand, tyro.conf.subcommand("render")],
     DatasetCommand,
+    Annotated[ViewCommand, tyro.conf.subcommand("view")],
 ]
 
 
