@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml Makefile
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) recipes/render_demo.py --out outputs/demo
+	$(PY) recipes/demo.py --out outputs/demo
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -110,6 +110,13 @@ class EyeGymConfig:
         paused_steps: initial steps flagged "paused".
         panorama_width: working resolution (height = width / 2) panoramas are resized to.
         target_fov_deg: scene-search target FOV range (paper: 10 to 65).
+        target_offset_deg: None (paper): scene-search targets lie anywhere (any azimuth, any
+            elevation within the limits). (a, e): targets lie within +- a deg of azimuth and
+            +- e deg of elevation of the eye's gaze when they are drawn (a local search, as in
+            the scene-search evaluation, where each target neighbours the last).
+        retarget_steps: 0 (paper): one target per episode. N > 0: scene search draws a new
+            target every N steps and the eye carries on from where it is (the evaluation's
+            protocol: 20 steps per target). The step that draws one is rewarded for the new one.
         sprite_radius_deg: angular radius range of pasted objects.
         pasted_per_panorama: how many sprite placements are baked per panorama (a pool drawn
             from at each reset; each costs one prepared texture in memory).
@@ -124,6 +131,8 @@ class EyeGymConfig:
     paused_steps: int = 0
     panorama_width: int = 2048
     target_fov_deg: tuple[float, float] = (10.0, 65.0)
+    target_offset_deg: tuple[float, float] | None = None
+    retarget_steps: int = 0
     sprite_radius_deg: tuple[float, float] = (4.0, 8.0)
     pasted_per_panorama: int = 4
     demos: DemoModeConfig = field(default_factory=DemoModeConfig)
@@ -138,6 +147,13 @@ class EyeGymConfig:
         if self.panorama_width < 16 or self.panorama_width % 2:
             raise ValueError(
                 f"EyeGymConfig: panorama_width must be even and >= 16, got {self.panorama_width}"
+            )
+        if self.retarget_steps < 0 or (
+            self.target_offset_deg is not None and min(self.target_offset_deg) < 0
+        ):
+            raise ValueError(
+                f"EyeGymConfig: need retarget_steps >= 0 and target_offset_deg >= 0, got "
+                f"{self.retarget_steps}, {self.target_offset_deg}"
             )
         lo, hi = self.target_fov_deg
         if not 0 < lo <= hi < 180:
@@ -262,8 +278,13 @@ class EyeGym(EnvBase):
             views[k] = sampler(self.textures, az, el, tex_index[k : k + 1], exact=True)[0, 0]
         return views
 
-    def _draw_targets(self, n: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """(texture index (n,), target angles (n, 2), radius (n,), target-view FOV deg (n,))."""
+    def _draw_targets(
+        self, n: int, gaze: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(texture index (n,), target angles (n, 2), radius (n,), target-view FOV deg (n,)).
+
+        ``gaze`` (n, 2): the gazes that local scene-search targets (``target_offset_deg``) are
+        drawn around."""
         cfg = self.config
         lo, hi = (math.radians(x) for x in cfg.dynamics.elevation_limits_deg)
         if cfg.task == "scene_search":
@@ -271,8 +292,13 @@ class EyeGym(EnvBase):
             u = torch.rand(n, 3, generator=self.rng, dtype=torch.float64)
             fmin, fmax = cfg.target_fov_deg
             fov = fmin + u[:, 2] * (fmax - fmin)
-            az = math.pi * (2 * u[:, 0] - 1)
-            el = lo + u[:, 1] * (hi - lo)
+            if cfg.target_offset_deg is None or gaze is None:
+                az = math.pi * (2 * u[:, 0] - 1)
+                el = lo + u[:, 1] * (hi - lo)
+            else:
+                da, de = (math.radians(x) for x in cfg.target_offset_deg)
+                az = wrap_angle(gaze[:, 0] + da * (2 * u[:, 0] - 1))
+                el = (gaze[:, 1] + de * (2 * u[:, 1] - 1)).clamp(lo, hi)
             return tex, torch.stack((az, el), -1), torch.deg2rad(fov) / 2, fov
         tex = torch.randint(len(self.textures), (n,), generator=self.rng)
         picks = [
@@ -369,8 +395,6 @@ class EyeGym(EnvBase):
             s, dyn = self._state, self.config.dynamics
             if self.demos is not None:
                 self.demos.reset_rows(rows, self.rng)
-            else:
-                tex, angles, radius, fov = self._draw_targets(len(rows))
             u = torch.rand(len(rows), 2, generator=self.rng, dtype=torch.float64) * 2 - 1
             az = u[:, 0] * math.radians(dyn.start_azimuth_deg)
             el = u[:, 1] * math.radians(dyn.start_elevation_deg)
@@ -381,6 +405,7 @@ class EyeGym(EnvBase):
             s["azimuth"][rows], s["elevation"][rows] = az, el
             s["step"][rows] = 0
             if self.demos is None:
+                tex, angles, radius, fov = self._draw_targets(len(rows), torch.stack((az, el), -1))
                 s["texture"][rows] = tex
                 s["target_angles"][rows] = angles
                 s["target_radius"][rows] = radius
@@ -396,6 +421,11 @@ class EyeGym(EnvBase):
         )
         s["step"] += 1
         done = (s["step"] >= self.config.episode_steps).unsqueeze(-1)
+        n = self.config.retarget_steps
+        if self.demos is None and n:
+            rows = torch.nonzero((s["step"] % n == 0) & ~done.squeeze(-1)).squeeze(-1)
+            if len(rows):
+                self._retarget(rows)
         out = self._observe(done)
         out["reward"] = torch.zeros(*self.batch_size, 1, device=self.device)
         return out
@@ -419,6 +449,17 @@ class EyeGym(EnvBase):
         """(B, 2) float64 current (azimuth, elevation), rad."""
         return torch.stack((self._state["azimuth"], self._state["elevation"]), -1)
 
+    def texture_index(self) -> Tensor:
+        """(B,) index into ``textures`` of the panorama each env searches (search mode)."""
+        return self._state["texture"].clone()
+
+    def set_gaze(self, rows: Tensor, angles: Tensor) -> None:
+        """Place the eye by hand (evaluation): (azimuth, elevation) rad per row, (len(rows), 2),
+        held to the limits (and snapped to the lattice when starts are not continuous)."""
+        rows = rows.long().cpu()
+        az, el = self._clamp_gaze(angles[:, 0].double().cpu(), angles[:, 1].double().cpu())
+        self._state["azimuth"][rows], self._state["elevation"][rows] = az, el
+
     def set_targets(self, rows: Tensor, textures: Tensor, angles: Tensor, fov_deg: float) -> None:
         """Place scene-search targets by hand (evaluation): for each row, the panorama (texture
         index), the target direction (azimuth, elevation) rad and its view's FOV (deg)."""
@@ -431,6 +472,15 @@ class EyeGym(EnvBase):
         self._set_target_views(
             rows, self._target_views(rows, s["target_angles"][rows], fov, s["texture"][rows])
         )
+
+    def _retarget(self, rows: Tensor) -> None:
+        """A new scene-search target for ``rows``, on the panorama each row already searches."""
+        s = self._state
+        gaze = torch.stack((s["azimuth"][rows], s["elevation"][rows]), -1)
+        _, angles, radius, fov = self._draw_targets(len(rows), gaze)
+        s["target_angles"][rows] = angles
+        s["target_radius"][rows] = radius
+        self._set_target_views(rows, self._target_views(rows, angles, fov, s["texture"][rows]))
 
     def _set_target_views(self, rows: Tensor, views: Tensor) -> None:
         """Copy-on-write: observations hand out the state's tensor without copying it each step,

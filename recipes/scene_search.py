@@ -10,7 +10,9 @@ Usage:
     python recipes/scene_search.py --preset cpu-demo --out runs/demo --resume   # continue exactly
 
 Writes RUN_DIR/checkpoints/ (rotated; models, optimiser, schedule, collector and RNG state),
-RUN_DIR/log/ (CSV) and RUN_DIR/config.json. Evaluate with recipes/evaluate.py.
+RUN_DIR/log/ (CSV; TensorBoard or W&B with --logger), RUN_DIR/config.json and
+RUN_DIR/rollout.mp4 (the trained eye's view next to the panorama with its gaze path).
+Evaluate with recipes/evaluate.py; recipes/demo.py chains both (``make demo``).
 """
 
 from __future__ import annotations
@@ -25,17 +27,18 @@ from typing import Literal
 
 import torch
 from torchrl.collectors import Collector
-from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
 from eyerl.data import assets_dir
 from eyerl.envs import make_search_env
+from eyerl.eval.video import write_search_rollout
 from eyerl.models import PRESETS as MODELS
 from eyerl.models import make_eye_operator
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
 from eyerl.train.checkpoint import Progress, latest, rotation
 from eyerl.train.cli import preset_cli
 from eyerl.train.features import PyramidFeatures
+from eyerl.train.logging import LoggerKind, make_logger
 
 TRAIN = (
     "jordan_pond_4096x2048.jpg",
@@ -61,9 +64,13 @@ class SearchConfig:
     """Training panoramas (the defaults hold out earth_blue_marble and world_map)."""
     batch_size: int = 16
     episode_steps: int = 100
-    iterations: int = 30
+    iterations: int = 20
     panorama_width: int = 1024
     action_set: Literal["paper", "release"] = "paper"
+    target_offset_deg: tuple[float, float] | None = None
+    """None (paper): targets anywhere. (a, e): within +-a deg azimuth, +-e deg elevation of the gaze."""
+    retarget_steps: int = 0
+    """0 (paper): one target per episode; N: a new target every N steps (the evaluation's protocol)."""
     lattice: bool = True
     """Start gazes on the action lattice, so views repeat and cached features hit."""
     ppo: PPOConfig = field(
@@ -74,6 +81,10 @@ class SearchConfig:
     """Continue from the run directory's latest checkpoint."""
     seed: int = 0
     device: str = "cpu"
+    logger: LoggerKind = "csv"
+    """CSV by default; "tensorboard" and "wandb" need the logging extra (pip install 'eyerl[logging]')."""
+    video: bool = True
+    """Write RUN_DIR/rollout.mp4 (the trained eye on a training panorama) at the end."""
 
 
 _BASE = SearchConfig()
@@ -99,6 +110,7 @@ def make_env(cfg: SearchConfig, fort):
         list(cfg.panoramas), batch_size=cfg.batch_size, task=cfg.task, reward=cfg.reward, device=cfg.device,
         seed=cfg.seed, pyramid=fort.config.pyramid, episode_steps=cfg.episode_steps,
         panorama_width=cfg.panorama_width, action_set=cfg.action_set, continuous_start=not cfg.lattice,
+        target_offset_deg=cfg.target_offset_deg, retarget_steps=cfg.retarget_steps,
     )  # fmt: skip
     bb = fort.backbone
     env.append_transform(PyramidFeatures(bb, bb.grid * bb.grid, bb.channels))
@@ -135,7 +147,7 @@ def main(cfg: SearchConfig) -> Path:
     rotate = rotation(cfg.out)
     if cfg.resume:
         ckpt.load(latest(cfg.out))
-    logger = CSVLogger(exp_name=cfg.task, log_dir=str(cfg.out / "log"))
+    logger = make_logger(cfg.logger, cfg.out / "log", exp_name=cfg.task)
 
     # The loop: collect whole episodes, update the eye, log, checkpoint.
     start = progress["iteration"]
@@ -158,6 +170,8 @@ def main(cfg: SearchConfig) -> Path:
         bar.set_postfix(reward=f"{metrics['reward']:.3f}", fps=f"{metrics['frames_per_s']:.0f}")
         bar.update()
     bar.close()
+    if cfg.video:  # before shutdown, which closes the env
+        write_search_rollout(env, actor, cfg.out / "rollout.mp4", steps=cfg.episode_steps)
     collector.shutdown()
     return latest(cfg.out)
 

@@ -58,6 +58,11 @@ class SynthConfig:
         gripper: the fixed gripper value (0 open .. 1 closed).
         chunk_length: K, the dataset's action chunk length (frames).
         parameterization: the dataset's chunk actions.
+        placement_bins: (azimuth bins, distance bins): targets are placed at the centres of a grid
+            over the arc (e.g. (12, 3): 36 places) instead of anywhere on it, so that episodes
+            with other seeds revisit the same places (None: continuous placements).
+        crf: x264 quality of the videos (0: lossless, so frames that repeat decode to identical
+            pixels and content-keyed feature caches hit; 18: visually lossless, smaller files).
     """
 
     task: Literal["reach"] = "reach"
@@ -76,6 +81,8 @@ class SynthConfig:
     gripper: float = 0.0
     chunk_length: int = 30
     parameterization: Parameterization = "absolute"
+    placement_bins: tuple[int, int] | None = None
+    crf: int = 18
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.seconds <= 0 or self.width < 16 or self.width % 4:
@@ -93,6 +100,8 @@ class SynthConfig:
             raise ValueError(
                 f"SynthConfig: arc_azimuth_deg in (0, 90], 0.2 <= arc_radius_m <= 0.75 m: {self}"
             )
+        if self.placement_bins is not None and min(self.placement_bins) < 1:
+            raise ValueError(f"SynthConfig: placement_bins must be >= 1, got {self.placement_bins}")
         if not 0 <= self.gripper <= 1:
             raise ValueError(f"SynthConfig: gripper must lie in [0, 1], got {self.gripper}")
 
@@ -132,8 +141,14 @@ class Background:
 
 def _placements(cfg: SynthConfig, rng: np.random.Generator, n: int) -> np.ndarray:
     """(n, 2) target (eye azimuth rad, distance from the base m)."""
-    az = rng.uniform(-1, 1, n) * math.radians(cfg.arc_azimuth_deg)
-    return np.stack((az, rng.uniform(*cfg.arc_radius_m, n)), -1)
+    if cfg.placement_bins is None:
+        az = rng.uniform(-1, 1, n) * math.radians(cfg.arc_azimuth_deg)
+        return np.stack((az, rng.uniform(*cfg.arc_radius_m, n)), -1)
+    n_az, n_r = cfg.placement_bins
+    u = (rng.integers(0, n_az, n) + 0.5) / n_az
+    v = (rng.integers(0, n_r, n) + 0.5) / n_r
+    lo, hi = cfg.arc_radius_m
+    return np.stack(((2 * u - 1) * math.radians(cfg.arc_azimuth_deg), lo + v * (hi - lo)), -1)
 
 
 def _reach(arm: UR5e, cfg: SynthConfig, places: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -238,6 +253,7 @@ def write_synth_dataset(
     with DatasetWriter(
         out, fps=fps, T_eye_urbase=cfg.T_eye_urbase, chunk_length=cfg.chunk_length,
         parameterization=cfg.parameterization, description=description, overwrite=overwrite,
+        crf=cfg.crf,
     ) as writer:  # fmt: skip
         for _ in range(cfg.episodes):
             table, objects, which = synth_episode(cfg, arm, rng, fps)

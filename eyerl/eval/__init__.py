@@ -1,6 +1,21 @@
 """Evaluation protocols and their reports."""
 
-from eyerl.eval.report import markdown_table, plot_gaze_path, plot_grid, write_results
+from eyerl.eval.object_search import (
+    ObjectSearchProtocol,
+    ObjectSearchTrace,
+    oracle_policy,
+    run_object_search,
+    success_by_step,
+    summarize_object_search,
+)
+from eyerl.eval.report import (
+    aggregate_seeds,
+    markdown_table,
+    plot_curves,
+    plot_gaze_path,
+    plot_grid,
+    write_results,
+)
 from eyerl.eval.search import (
     SceneSearchProtocol,
     SearchTrace,
@@ -8,15 +23,25 @@ from eyerl.eval.search import (
     summarize,
     view_contains,
 )
+from eyerl.eval.video import write_search_rollout
 
 __all__ = [
+    "ObjectSearchProtocol",
+    "ObjectSearchTrace",
     "SceneSearchProtocol",
     "SearchTrace",
+    "aggregate_seeds",
     "markdown_table",
+    "oracle_policy",
+    "plot_curves",
     "plot_gaze_path",
     "plot_grid",
+    "run_object_search",
     "run_scene_search",
+    "success_by_step",
     "summarize",
+    "summarize_object_search",
     "view_contains",
     "write_results",
+    "write_search_rollout",
 ]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+import statistics
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -34,6 +35,22 @@ def markdown_table(results: Mapping[str, Mapping[str, float]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def aggregate_seeds(runs: Sequence[Mapping[str, float]]) -> dict[str, float]:
+    """Per metric, the mean over seeds and ``<metric>_std`` (population std, 0 for one seed).
+
+    NaN entries (e.g. a mean time-to-find in a seed that found nothing) are left out; a metric
+    that is NaN in every seed stays NaN.
+    """
+    row: dict[str, float] = {}
+    for key in runs[0]:
+        values = [float(r[key]) for r in runs if not math.isnan(float(r[key]))]
+        row[key] = statistics.fmean(values) if values else float("nan")
+        row[f"{key}_std"] = (
+            statistics.pstdev(values) if len(values) > 1 else 0.0 if values else float("nan")
+        )
+    return row
+
+
 def write_results(
     out_dir: str | Path, results: Mapping[str, Mapping[str, float]], extra: Mapping | None = None
 ) -> Path:
@@ -61,8 +78,36 @@ def plot_grid(
     return _save(fig, Path(path))
 
 
+def plot_curves(
+    path: str | Path,
+    x: np.ndarray,
+    curves: Mapping[str, np.ndarray],
+    *,
+    xlabel: str,
+    ylabel: str,
+    title: str,
+) -> Path:
+    """Line plot of named curves over a shared x axis (e.g. success rate by step), as PNG."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, y in curves.items():
+        ax.plot(x, y, "-o", ms=3, label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    return _save(fig, Path(path))
+
+
 def plot_gaze_path(
-    path: str | Path, panorama: np.ndarray, gaze: np.ndarray, targets: np.ndarray, title: str
+    path: str | Path,
+    panorama: np.ndarray,
+    gaze: np.ndarray,
+    targets: np.ndarray,
+    title: str,
+    target_label: str = "targets (S order)",
 ) -> Path:
     """The gaze path (azimuth, elevation in rad) over the equirect panorama (H, W, 3) uint8."""
     h, w = panorama.shape[:2]
@@ -78,7 +123,7 @@ def plot_gaze_path(
     u_plot[1:][jumps] = np.nan
     ax.plot(u_plot, v_plot, "-", color="yellow", lw=1, alpha=0.8, label="gaze")
     tu, tv = to_px(targets)
-    ax.plot(tu, tv, "o", mfc="none", mec="red", ms=10, label="targets (S order)")
+    ax.plot(tu, tv, "o", mfc="none", mec="red", ms=10, label=target_label)
     ax.set_xlim(0, w)
     ax.set_ylim(h, 0)
     ax.axis("off")

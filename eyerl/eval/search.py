@@ -91,6 +91,19 @@ class SearchTrace:
     path: Tensor  # (B, 24 * steps + 1, 2) gaze angles, rad
 
 
+def eye_step(
+    env, td: TensorDictBase, policy: Policy | None, generator: torch.Generator | None = None
+) -> TensorDictBase:
+    """One env step with ``policy`` (no grad), or a uniform random action where it is None;
+    returns the next observation."""
+    if policy is None:
+        td["action"] = torch.randint(env.action_spec.n, td.batch_size, generator=generator)
+    else:
+        with torch.no_grad():
+            td = policy(td)
+    return env.step(td)["next"]
+
+
 def run_scene_search(
     env,
     policy: Policy | None,
@@ -120,7 +133,6 @@ def run_scene_search(
     exact = torch.zeros(b, len(targets), dtype=torch.bool)
     sim = torch.full((b, len(targets)), float("nan"))
     path = [base.gaze_angles().clone()]
-    n = env.action_spec.n
     for k, target in enumerate(targets):
         if k:
             base.set_targets(
@@ -128,12 +140,7 @@ def run_scene_search(
             )
             td = base.refresh(td)
         for _ in range(protocol.steps_per_target):
-            if policy is None:
-                td["action"] = torch.randint(n, (b,), generator=generator)
-            else:
-                with torch.no_grad():
-                    td = policy(td)
-            td = env.step(td)["next"]
+            td = eye_step(env, td, policy, generator)
             path.append(base.gaze_angles().clone())
         gaze = base.gaze_angles()
         exact[:, k] = view_contains(gaze, target.expand(b, 2), fov, camera)
@@ -159,4 +166,11 @@ def summarize(trace: SearchTrace) -> dict[str, float]:
     return out
 
 
-__all__ = ["SceneSearchProtocol", "SearchTrace", "run_scene_search", "summarize", "view_contains"]
+__all__ = [
+    "SceneSearchProtocol",
+    "SearchTrace",
+    "eye_step",
+    "run_scene_search",
+    "summarize",
+    "view_contains",
+]

@@ -2,17 +2,17 @@
 
 Paths are polylines of points in metres, ``(..., K, 3)``; leading dims broadcast (one demo path
 against many predictions works). Nothing loops over the batch: the pairwise distances come from
-one broadcast subtraction, and the discrete Fréchet dynamic programme sweeps the K + M - 1
-anti-diagonals of the K x M table, each one a handful of batched tensor ops.
+one ``torch.cdist`` call, and the discrete Fréchet dynamic programme sweeps the K + M - 1
+anti-diagonals of the K x M table, three batched in-place ops per anti-diagonal.
 
-Both distances are built from out-of-place ops, so autograd works through them (gradients flow
-through the selected pairwise distances; at exactly coincident points the gradient is zero).
-The reward path calls them under ``torch.no_grad``.
+Autograd works through both (gradients flow through the selected pairwise distances; at exactly
+coincident points the gradient is zero). The reward path calls them under ``torch.no_grad``.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from jaxtyping import Float
 from torch import Tensor
 
@@ -40,14 +40,11 @@ def pairwise_distances(
 ) -> Float[Tensor, "*batch K M"]:
     """Euclidean distance between every point of ``P`` and every point of ``Q`` (same units).
 
-    Computed from explicit differences, not ``torch.cdist``'s matmul shortcut, which loses
-    about 1e-4 m to cancellation in float32 for the path lengths used here. The square root is
-    guarded so that coincident points give a zero (not NaN) gradient.
+    Computed from explicit differences (``torch.cdist`` told not to use its matmul shortcut,
+    which loses about 1e-4 m to cancellation in float32 for the path lengths used here).
+    Coincident points give a zero (not NaN) gradient.
     """
-    diff = P.unsqueeze(-2) - Q.unsqueeze(-3)
-    sq = (diff * diff).sum(-1)
-    positive = sq > 0
-    return torch.where(positive, torch.sqrt(torch.where(positive, sq, 1.0)), 0.0)
+    return torch.cdist(P, Q, compute_mode="donot_use_mm_for_euclid_dist")
 
 
 def frechet_distance(
@@ -59,36 +56,45 @@ def frechet_distance(
     (Eiter and Mannila, 1994) is filled one anti-diagonal ``s = i + j`` at a time: each cell
     needs only diagonals ``s - 1`` and ``s - 2``, so the loop runs K + M - 1 times, each step
     batched over every leading dim. The result is ``c[K-1, M-1]``, in the points' units.
+
+    The table holds copies of pairwise distances only (min and max pick, never mix), so the
+    result *is* the distance of one cell, the bottleneck of an optimal coupling. With autograd
+    on, that cell is taken from the differentiable distances so the gradient flows to it.
     """
     _check_paths(P, Q, ("P", "Q"))
     d = pairwise_distances(P, Q)  # (..., K, M)
+    with torch.no_grad():
+        value = _frechet_table(d.detach())
+    if not d.requires_grad:
+        return value
+    hits = (d.detach() == value[..., None, None]).flatten(-2)
+    cell = hits.to(torch.uint8).argmax(-1, keepdim=True)  # the first cell holding the value
+    return d.flatten(-2).gather(-1, cell).squeeze(-1)
+
+
+def _frechet_table(d: Tensor) -> Tensor:
+    """``c[K-1, M-1]`` of the coupling table over pairwise distances ``d`` (..., K, M)."""
     K, M = d.shape[-2:]
-    i = torch.arange(K, device=d.device)
-    steps = K + M - 1
-    j = torch.arange(steps, device=d.device).unsqueeze(-1) - i  # (S, K): column of cell (s, i)
-    valid = (j >= 0) & (j < M)
-    # diagonals[..., s, i] = d[..., i, s - i], +inf off the table.
-    diagonals = d[..., i, j.clamp(0, M - 1)]
-    inf = torch.tensor(float("inf"), dtype=d.dtype, device=d.device)
-    diagonals = torch.where(valid, diagonals, inf)
-
-    pad = inf.expand(*d.shape[:-2], 1)
-
-    def shifted(x: Tensor) -> Tensor:
-        """x[..., i - 1] with +inf at i = 0."""
-        return torch.cat((pad, x[..., :-1]), dim=-1)
-
-    # c on diagonal s = 0 is d[0, 0]; diagonal -1 is empty (+inf everywhere). Each step needs
-    # c[i-1] and c[i] from diagonal s-1 and c[i-1] from s-2; the shifted copy of a diagonal is
-    # made once and reused one step later.
-    last = diagonals[..., 0, :]
-    last_shifted = shifted(last)
-    before_shifted = torch.full_like(last, float("inf"))
-    for d_s in diagonals.unbind(-2)[1:]:
-        reach = torch.minimum(torch.minimum(last_shifted, last), before_shifted)
-        last = torch.maximum(d_s, reach)
-        before_shifted, last_shifted = last_shifted, shifted(last)
-    return last[..., K - 1]
+    batch, steps, inf = d.shape[:-2], K + M - 1, float("inf")
+    # diagonals[s, ..., i] = d[..., i, s - i], +inf off the table: a strided view of d padded
+    # with K - 1 columns of +inf on each side (cell (i, s - i) lies s + i (W - 1) past (0, K-1)).
+    padded = F.pad(d, (K - 1, K - 1), value=inf).contiguous()
+    W = padded.shape[-1]
+    diagonals = padded.as_strided(
+        (steps, *batch, K), (1, *padded.stride()[:-2], W - 1), padded.storage_offset() + K - 1
+    ).unbind(0)
+    # table[s + 1, ..., i + 1] = c on diagonal s at row i; column 0 (row -1) and table[0]
+    # (diagonal -1) stay +inf, so the shifted views below need no concatenation.
+    table = d.new_full((steps + 1, *batch, K + 1), inf)
+    left = table[..., :-1].unbind(0)  # left[s + 1][..., i] = c[i - 1, s - i + 1]
+    here = table[..., 1:].unbind(0)  # here[s + 1][..., i] = c[i, s - i]
+    here[1].copy_(diagonals[0])
+    for s in range(1, steps):
+        out = here[s + 1]
+        torch.minimum(left[s], here[s], out=out)  # c[i-1, j], c[i, j-1]
+        torch.minimum(out, left[s - 1], out=out)  # c[i-1, j-1]
+        torch.maximum(diagonals[s], out, out=out)
+    return here[steps][..., K - 1].clone()
 
 
 def chamfer_mean(

@@ -15,6 +15,8 @@ Usage::
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
@@ -41,6 +43,11 @@ class UR5e:
     pytorch-kinematics parses URDF origins in float32, so even in float64 the static link
     transforms carry ~1e-8 rounding: FK matches the exact DH product to about 3e-8 m in float64
     and 1e-6 m in float32.
+
+    The tool pose, the hot path of the BC-RL reward, is a product of six per-joint factors whose
+    constants are folded once from the chain's parsed URDF (:func:`_joint_factors`), about ten
+    times faster than pytorch-kinematics' all-frames FK at 1k configurations on CPU;
+    :meth:`link_positions` and the Jacobian use the chain itself.
     """
 
     def __init__(
@@ -64,7 +71,7 @@ class UR5e:
         if len(names) != 6:
             raise RuntimeError(f"UR5e: expected 6 joints in the chain, got {names}")
         frame = self.chain.frame_to_idx
-        self._tool_index = frame["tool0"]
+        self._fixed, self._rodrigues = _joint_factors(self.chain, names)
         self._point_indices = torch.tensor([frame[n] for n in _POINT_LINKS], device=self.device)
         self.lower = torch.tensor(spec.lower, device=self.device, dtype=dtype)
         self.upper = torch.tensor(spec.upper, device=self.device, dtype=dtype)
@@ -88,14 +95,33 @@ class UR5e:
         """(num_frames, N, 4, 4) world poses of every URDF link for q flattened to (N, 6)."""
         return self.chain.forward_kinematics_tensor(q.reshape(-1, 6))
 
+    def _factors(self, q: Tensor) -> Tensor:
+        """(6, 4, 4, N): the per-joint factors of ``T_base_tool0`` for q flattened to (N, 6).
+
+        Laid out with the configurations last, so that composing two factors is a broadcast
+        multiply and a sum over contiguous rows (batched 4x4 matmuls are slow on CPU).
+        """
+        q_t = q.reshape(-1, 6).T  # (6, N)
+        sin_cos = torch.stack((q_t.sin(), q_t.cos()), dim=1)  # (6, 2, N)
+        return torch.baddbmm(self._fixed, self._rodrigues, sin_cos).view(6, 4, 4, -1)
+
     def tool_pose(self, q: Float[Tensor, "*batch 6"]) -> Float[Tensor, "*batch 4 4"]:
         """``T_base_tool0``: pose of the flange (m) for joint angles ``q`` (rad), any leading dims."""
         self._check_q(q)
-        return self._all_frames(q)[self._tool_index].reshape(*q.shape[:-1], 4, 4)
+        L = self._factors(q)
+        pairs = _compose(L[0::2], L[1::2])  # (3, 4, 4, N)
+        T = _compose(_compose(pairs[0], pairs[1]), pairs[2])
+        return T.permute(2, 0, 1).reshape(*q.shape[:-1], 4, 4)
 
     def tool_position(self, q: Float[Tensor, "*batch 6"]) -> Float[Tensor, "*batch 3"]:
         """Position of ``tool0`` in the base frame (m) for joint angles ``q`` (rad)."""
-        return self.tool_pose(q)[..., :3, 3]
+        self._check_q(q)
+        L = self._factors(q)
+        # The flange origin carried back through the factors: five matrix-vector products.
+        v = L[5][:, 3]  # (4, N)
+        for i in range(4, -1, -1):
+            v = (L[i] * v).sum(1)
+        return v[:3].T.reshape(*q.shape[:-1], 3)
 
     def link_positions(self, q: Float[Tensor, "*batch 6"]) -> Float[Tensor, "*batch 7 3"]:
         """Origins of DH frames 0..6 in the base frame (m), for drawing the arm as a polyline.
@@ -178,6 +204,58 @@ class UR5e:
             config,
         )
         return q.reshape(*batch, 6), converged.reshape(batch)
+
+
+def _joint_factors(chain: Any, joint_names: tuple[str, ...]) -> tuple[Tensor, Tensor]:
+    """Constants of ``T_base_tool0(q) = L_1(q_1) ... L_6(q_6)``, from the chain's parsed URDF.
+
+    Walking the chain from ``base`` to ``tool0``, the fixed transforms (each frame's link and
+    joint origins, fixed frames included) between two joints fold into one matrix ``G``, so
+    ``T = G_0 R_1 G_1 ... R_6 G_6`` with ``R_i`` the rotation by ``q_i`` about joint i's axis.
+    Rodrigues' formula ``R = I + sin(q) K + (1 - cos(q)) K^2`` (``K`` the axis' cross-product
+    matrix) makes each factor ``L_1 = G_0 R_1 G_1``, ``L_i = R_i G_i`` affine in
+    (sin q_i, cos q_i): ``L_i = F_i + sin(q_i) S_i + cos(q_i) C_i``. The constants are folded
+    in float64 and returned in the chain's dtype and device as ``fixed`` (6, 16, 1) = F and
+    ``rodrigues`` (6, 16, 2) = [S, C], flattened row-major.
+    """
+    eye = torch.eye(4, dtype=torch.float64)
+
+    def matrix(transform: Any) -> Tensor:
+        return eye if transform is None else transform.get_matrix()[0].to(torch.float64).cpu()
+
+    pending, folded, axes, names = eye, [], [], []
+    for name in chain.get_frame_names(exclude_fixed=False):
+        frame = chain.find_frame(name)
+        pending = pending @ matrix(frame.link.offset) @ matrix(frame.joint.offset)
+        if frame.joint.joint_type == "revolute":
+            folded.append(pending)
+            axes.append(frame.joint.axis.to(torch.float64).cpu())
+            names.append(frame.joint.name)
+            pending = eye
+        elif frame.joint.joint_type != "fixed":
+            raise RuntimeError(f"UR5e: unsupported {frame.joint.joint_type} joint in the chain")
+    folded.append(pending)
+    if tuple(names) != joint_names:
+        raise RuntimeError(f"UR5e: chain joints {names} are not in the order {joint_names}")
+    fixed, rodrigues = [], []
+    for i, axis in enumerate(axes):
+        x, y, z = (axis / axis.norm()).tolist()
+        K = torch.zeros(4, 4, dtype=torch.float64)
+        K[:3, :3] = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        before, after = folded[0] if i == 0 else eye, folded[i + 1]
+        K2 = K @ K
+        fixed.append(before @ (eye + K2) @ after)
+        rodrigues.append(torch.stack((before @ K @ after, -(before @ K2 @ after)), dim=-1))
+    to = {"dtype": chain.dtype, "device": chain.device}
+    return (
+        torch.stack(fixed).reshape(6, 16, 1).to(**to),
+        torch.stack(rodrigues).reshape(6, 16, 2).to(**to),
+    )
+
+
+def _compose(A: Tensor, B: Tensor) -> Tensor:
+    """Products ``A @ B`` of 4x4 matrices stored as (..., 4, 4, N), the batch last."""
+    return (A.unsqueeze(-2) * B.unsqueeze(-4)).sum(-3)
 
 
 def _pose_from(position: Tensor, rotation: Tensor) -> Tensor:

@@ -74,6 +74,8 @@ class FoRTConfig:
         n_actions: size of the env's eye action set (9 paper, 25 release).
         chunk: hand action-chunk length K. joints: J (6 arm joints + gripper).
         attention: "auto" (FlexAttention on CUDA, SDPA elsewhere), "sdpa" or "flex".
+        image_positions: add a learned embedding of each image token's place in its level to
+            the token (off in the paper's model, which has RoPE only).
     """
 
     backbone: BackboneConfig = BackboneConfig("dinov2_vits14")
@@ -88,6 +90,7 @@ class FoRTConfig:
     chunk: int = 30
     joints: int = 7
     attention: Backend = "auto"
+    image_positions: bool = False
 
     def __post_init__(self) -> None:
         if self.width % self.heads or self.width // self.heads != self.rope.head_dim:
@@ -220,7 +223,10 @@ class FoRT(nn.Module):
         image_pos = token_positions(cfg.pyramid, g) / unit
         centre = torch.tensor([cam.width / 2, cam.height / 2]) / unit
         self.register_buffer("token_xy", token_positions(cfg.pyramid, g), persistent=False)
-        self.tokens = Tokenisers(self.backbone.channels, cfg.width, cfg.pyramid.levels, cfg.joints)
+        self.tokens = Tokenisers(
+            self.backbone.channels, cfg.width, cfg.pyramid.levels, cfg.joints,
+            positions=g * g if cfg.image_positions else 0,
+        )  # fmt: skip
         self.eye = Stream(cfg, cfg.eye, image_pos, centre, [0])
         self.hand = Stream(cfg, cfg.hand, image_pos, centre, list(range(cfg.chunk)))
         self.eye_logits = nn.Linear(cfg.width, cfg.n_actions)

@@ -7,6 +7,11 @@
 - "cpu-demo": EfficientNet-Lite0 (packaged ImageNet weights, stride 16: 7 x 7 tokens a level)
   over the released code's 3 crops (320 to 1920 px) resized to 112, width 128, 2 blocks each:
   an eye + hand step fits the 30 Hz budget on two CPU cores (benchmarks/policy.py);
+- "cpu-bcrl": the BC-RL loop on two CPU cores: EfficientNet-Lite0 over the released 3 crops
+  resized to 64 (4 x 4 tokens a level) with learned token-position embeddings (a one-block hand
+  reads *where* the target is from them: with RoPE alone it memorised placements), width 64,
+  one block each, 15-step chunks (1 s at 15 Hz);
+  "cpu-bcrl-no-fovea" is its non-foveal ablation (one full-frame level at 112: 49 tokens);
 - "tiny": a random tiny ViT over 2 x 32 crops, width 32: for tests.
 """
 
@@ -20,6 +25,18 @@ from eyerl.models.rope import RoPEConfig
 from eyerl.render import PYRAMID_PRESETS, FovealPyramid
 
 _PAPER = FoRTConfig()
+_CPU_BCRL = dataclasses.replace(
+    _PAPER,
+    backbone=BackboneConfig("efficientnet_lite0"),
+    pyramid=dataclasses.replace(PYRAMID_PRESETS["release"], resolution=64),
+    width=64,
+    heads=4,
+    rope=RoPEConfig(axes=(4, 6, 6)),
+    eye=StreamConfig(depth=1, window=10),
+    hand=StreamConfig(depth=1, window=1, proprio_dropout=0.1),
+    chunk=15,
+    image_positions=True,
+)
 
 PRESETS: dict[str, FoRTConfig] = {
     "paper": _PAPER,
@@ -38,6 +55,10 @@ PRESETS: dict[str, FoRTConfig] = {
         heads=4,
         eye=dataclasses.replace(_PAPER.eye, depth=2),
         hand=dataclasses.replace(_PAPER.hand, depth=2),
+    ),
+    "cpu-bcrl": _CPU_BCRL,
+    "cpu-bcrl-no-fovea": dataclasses.replace(
+        _CPU_BCRL, pyramid=dataclasses.replace(PYRAMID_PRESETS["no-fovea"], resolution=112)
     ),
     "tiny": dataclasses.replace(
         _PAPER,

@@ -1,6 +1,8 @@
 """Input tokenisers shared by the eye and the hand (one set of projections for shared inputs).
 
-- image: LayerNorm + linear projection of each backbone token, plus a learned level embedding;
+- image: LayerNorm + linear projection of each backbone token, plus a learned level embedding
+  and, optionally, a learned embedding of the token's place in its level (so attention can read
+  *where* something is, not only weigh by it);
 - gaze: an MLP of the (3,) unit gaze direction;
 - proprio: an MLP of the (7,) normalised joints; in training a stream may drop it (replaced by
   a learned "dropped" embedding) with some probability per step;
@@ -23,13 +25,18 @@ class Tokenisers(nn.Module):
     """Args:
     channels: backbone feature channels C. width: model width D. levels: pyramid levels L.
     joints: proprio size (6 arm joints + gripper).
+    positions: tokens per level G2 for a learned per-position image embedding (zeros at
+        initialisation); 0 for none.
     """
 
-    def __init__(self, channels: int, width: int, levels: int, joints: int = 7):
+    def __init__(self, channels: int, width: int, levels: int, joints: int = 7, positions: int = 0):
         super().__init__()
         self.image_norm = nn.LayerNorm(channels)
         self.image_proj = nn.Linear(channels, width)
         self.level_embed = nn.Parameter(torch.randn(levels, width) * 0.02)
+        self.position_embed = (
+            nn.Parameter(torch.zeros(levels, positions, width)) if positions > 0 else None
+        )
         self.gaze = _mlp(3, width)
         self.proprio = _mlp(joints, width)
         self.proprio_dropped = nn.Parameter(torch.zeros(width))
@@ -39,6 +46,8 @@ class Tokenisers(nn.Module):
     def image(self, features: Float[Tensor, "*B L G2 C"]) -> Float[Tensor, "*B N D"]:
         """Image tokens, N = L * G2, levels in order (fovea first)."""
         x = self.image_proj(self.image_norm(features)) + self.level_embed[:, None]
+        if self.position_embed is not None:
+            x = x + self.position_embed
         return x.flatten(-3, -2)
 
     def gaze_token(self, gaze: Float[Tensor, "*B 3"]) -> Float[Tensor, "*B D"]:

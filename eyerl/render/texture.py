@@ -174,6 +174,12 @@ class EquirectTextures:
     def __len__(self) -> int:
         return self.atlas.shape[1]
 
+    def image(self, index: int) -> Tensor:
+        """(C, H, W) panorama ``index`` at full resolution, as stored (the atlas' dtype and scale)."""
+        lvl, m = self.layout.levels[0], self.layout.margin
+        y, x = lvl.y0 + m, lvl.x0 + m
+        return self.atlas[:, index, y : y + lvl.height, x : x + lvl.width]
+
     @property
     def device(self) -> torch.device:
         return self.atlas.device

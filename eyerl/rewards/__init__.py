@@ -1,5 +1,12 @@
 """Rewards as TorchRL transforms, kept out of the environments so that training can swap them."""
 
+from eyerl.rewards.hand import ChunkPaths, HandReward, masked_path_distance
 from eyerl.rewards.search import AngleReward, TruncatedDistanceReward
 
-__all__ = ["AngleReward", "TruncatedDistanceReward"]
+__all__ = [
+    "AngleReward",
+    "ChunkPaths",
+    "HandReward",
+    "TruncatedDistanceReward",
+    "masked_path_distance",
+]

@@ -46,6 +46,16 @@ def latest(path: str | Path) -> Path:
     return p
 
 
+def checkpoint_step(path: str | Path) -> int:
+    """The iteration a checkpoint was saved at (from a run directory, its latest checkpoint)."""
+    found = latest(path)
+    stem = found.name.removesuffix(".torchrl")
+    try:
+        return int(stem.rsplit("-", 1)[1])
+    except (IndexError, ValueError):
+        raise ValueError(f"{found}: not a rotated checkpoint name (checkpoint-<step>)") from None
+
+
 def restore(checkpoint: Checkpoint, path: str | Path) -> Path:
     """Load every component of ``checkpoint`` from a run directory or checkpoint path."""
     found = latest(path)

@@ -8,6 +8,7 @@ episode's past), with one AdamW optimiser on a cosine schedule.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -69,6 +70,8 @@ class PPOLearner:
         critic: a value module writing "state_value".
         config: :class:`PPOConfig`.
         total_iterations: length of the cosine schedule, in ``update`` calls.
+        reduce_gradients: called with the parameters after each backward, before clipping
+            (multi-process training averages their gradients across ranks here).
     """
 
     def __init__(
@@ -77,6 +80,7 @@ class PPOLearner:
         critic: TensorDictModule,
         config: PPOConfig,
         total_iterations: int,
+        reduce_gradients: Callable[[Sequence[torch.nn.Parameter]], None] | None = None,
     ):
         self.config = cfg = config
         self.loss = ClipPPOLoss(
@@ -99,6 +103,7 @@ class PPOLearner:
             self.optimizer, T_max=max(1, total_iterations), eta_min=cfg.lr * cfg.final_lr_ratio
         )
         self._params = params
+        self._reduce_gradients = reduce_gradients
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """PPO on a [B, T] batch of whole episodes; returns mean losses and diagnostics."""
@@ -124,6 +129,8 @@ class PPOLearner:
                 total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
+                if self._reduce_gradients is not None:
+                    self._reduce_gradients(self._params)
                 grad_norm = torch.nn.utils.clip_grad_norm_(self._params, cfg.max_grad_norm)
                 self.optimizer.step()
                 for key in (

@@ -252,3 +252,59 @@ def test_observations_are_not_rewritten_by_later_resets(pano_files):
     views = td["target_view"]
     assert torch.equal(views[:, 0], views[:, 2])  # one episode, one target
     assert not torch.equal(views[:, 0], views[:, 3])  # the next episode drew a new one
+
+
+def _angle_between(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Wrapped (azimuth, elevation) differences of (..., 2) angle pairs, rad."""
+    d = a - b
+    d[..., 0] = torch.remainder(d[..., 0] + math.pi, 2 * math.pi) - math.pi
+    return d.abs()
+
+
+def test_local_targets_and_retargeting(pano_files):
+    """target_offset_deg keeps every target near the gaze it was drawn at; retarget_steps draws
+    a new one every N steps on the same panorama, and the eye carries on from where it is."""
+    n, steps = 5, 20
+    env = small_env(
+        pano_files,
+        batch_size=6,
+        episode_steps=steps,
+        retarget_steps=n,
+        target_offset_deg=(60.0, 20.0),
+    )
+    base = env.base_env
+    td = env.reset()
+    target = base._state["target_angles"].clone()
+    assert (_angle_between(target, base.gaze_angles()) <= torch.tensor([1.05, 0.35]) + 1e-6).all()
+    texture = base.texture_index()
+    changes = 0
+    for t in range(1, steps):
+        td["action"] = torch.randint(base.action_spec.n, (6,))
+        td = env.step(td)["next"]
+        now = base._state["target_angles"].clone()
+        moved = (now != target).any(-1)
+        if t % n == 0:
+            assert moved.all(), f"step {t}: every row draws a new target"
+            gaze = base.gaze_angles()
+            assert (_angle_between(now, gaze) <= torch.tensor([1.05, 0.35]) + 1e-6).all()
+            changes += 1
+        else:
+            assert not moved.any(), f"step {t}: targets only change every {n} steps"
+        target = now
+    assert changes == 3
+    assert torch.equal(base.texture_index(), texture)
+    # The target view shown is the new target's.
+    want = base._target_views(
+        torch.arange(6),
+        target,
+        torch.rad2deg(2 * base._state["target_radius"]),
+        texture,
+    )
+    torch.testing.assert_close(td["target_view"], want)
+
+
+def test_bad_retarget_options_are_refused():
+    with pytest.raises(ValueError, match="retarget_steps"):
+        EyeGymConfig(retarget_steps=-1)
+    with pytest.raises(ValueError, match="target_offset_deg"):
+        EyeGymConfig(target_offset_deg=(-5.0, 10.0))

@@ -148,6 +148,10 @@ def test_gradients() -> None:
     P = curves((2,), 6, seed=8, dtype=torch.float64).requires_grad_(True)
     Q = curves((2,), 4, seed=9, dtype=torch.float64).requires_grad_(True)
     assert torch.autograd.gradcheck(frechet_distance, (P, Q))
+    # With autograd on, the value is the bottleneck cell's distance: the same number.
+    torch.testing.assert_close(
+        frechet_distance(P, Q), frechet_distance(P.detach(), Q.detach()), atol=0, rtol=0
+    )
     assert torch.autograd.gradcheck(chamfer_mean, (P, Q))
     # Coincident points: zero distance, finite (zero) gradient rather than NaN.
     S = P.detach().clone().requires_grad_(True)

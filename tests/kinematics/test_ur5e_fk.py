@@ -95,7 +95,16 @@ def test_link_positions_are_dh_frame_origins(arm: UR5e) -> None:
     ref = np.stack([[T[:3, 3] for T in dh_frames(x)] for x in q.numpy()])
     np.testing.assert_allclose(got, ref, atol=tol(arm))
     tool = arm.tool_position(q.to(arm.dtype)).double().numpy()
-    np.testing.assert_allclose(got[:, -1], tool, atol=1e-12)
+    # Two computations (the chain's all-frames FK, the folded tool factors): rounding apart.
+    np.testing.assert_allclose(got[:, -1], tool, atol=1e-12 if arm.dtype == torch.float64 else 1e-6)
+
+
+def test_tool_factors_match_pytorch_kinematics(arm: UR5e) -> None:
+    q = random_q(200, seed=5).to(arm.dtype)
+    ref = arm.chain.forward_kinematics_tensor(q)[arm.chain.frame_to_idx["tool0"]]
+    atol = 1e-14 if arm.dtype == torch.float64 else 1e-6
+    torch.testing.assert_close(arm.tool_pose(q), ref, atol=atol, rtol=0)
+    torch.testing.assert_close(arm.tool_position(q), ref[:, :3, 3], atol=atol, rtol=0)
 
 
 def test_leading_dims_in_one_call(arm: UR5e) -> None:

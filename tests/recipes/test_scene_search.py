@@ -9,6 +9,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import av
 import torch
 
 from eyerl.train.loading import load_fort
@@ -61,10 +62,14 @@ def test_smoke_resume_and_evaluate(tmp_path):
                 "1",
                 "--panorama-width",
                 "256",
+                "--video",
+                str(out / "rollout.mp4"),
             ]
         )
         == 0
     )
+    with av.open(str(out / "rollout.mp4")) as video:  # one frame per state of an episode
+        assert sum(1 for _ in video.decode(video=0)) == smoke.episode_steps + 1
     results = json.loads((out / "results.json").read_text())
     for method in ("policy", "random_walk"):
         assert 0.0 <= results[method]["exact_match"] <= 1.0

@@ -183,3 +183,11 @@ def test_uint8_textures_render_like_float_ones(jordan_pond_small, backend):
     assert out.dtype == torch.float32
     # Mip levels rounded to 8 bits and (OpenCV) 8-bit bilinear results: within 2 grey levels.
     assert float((out - ref).abs().max()) < 2.5 / 255
+
+
+def test_textures_give_back_their_full_resolution_images(world_map: torch.Tensor) -> None:
+    images = [world_map, world_map.flip(-1)]
+    tex = EquirectTextures.from_images(images)
+    for i, image in enumerate(images):
+        torch.testing.assert_close(tex.image(i), image.float() / 255, atol=1e-6, rtol=0)
+    assert torch.equal(EquirectTextures.from_images(images, dtype=torch.uint8).image(1), images[1])

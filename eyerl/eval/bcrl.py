@@ -1,0 +1,265 @@
+"""BC-RL evaluation on held-out demos: does the eye look where the hand needs it to?
+
+For the trained policy and each baseline, whole episodes of held-out demo playback are rolled
+out (sampled eye actions, as in training) and scored on their non-paused steps:
+
+- ``target_in_view``: share of steps with the demo's target inside the eye's full view (the
+  widest pyramid level); ``target_in_fovea``: inside the smallest level;
+- ``tool_error_m``: the hand's FK tool error, the mean distance (m) between predicted and
+  demonstrated tool0 positions over the chunk's valid rows; ``final_tool_error_m``: at the
+  chunk's last valid row; ``frechet_m``: the hand reward's path distance;
+- ``settling_time_s``: after the target jumps, the time until it is in view for
+  ``settle_steps`` consecutive steps (jumps it never settles after count as the time left in
+  the episode); ``settled``: the share of jumps it settles after.
+
+Methods: "policy" (the run's eye and hand), "random_eye" (the run's hand with uniformly random
+eye actions), and the baselines trained beside it in the run directory (RUN_DIR/fixed_gaze: a
+hand trained with the eye frozen at neutral; RUN_DIR/exo, RUN_DIR/no_fovea, RUN_DIR/random_eye).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
+
+from eyerl.data import DemoDataset
+from eyerl.envs import ACTION_SETS
+from eyerl.eval.report import markdown_table, write_results
+from eyerl.io import atomic_path
+from eyerl.models import make_eye_operator, make_hand_module
+from eyerl.models.fort import FoRT
+from eyerl.rewards.hand import masked_path_distance
+from eyerl.train.bcrl import (
+    PlaybackConfig,
+    fixed_gaze_eye,
+    hand_reward_of,
+    make_bcrl_env,
+    target_visibility,
+)
+from eyerl.train.checkpoint import latest
+from eyerl.train.loading import load_fort, run_dir_of
+
+#: Baseline run directories (inside the policy's run directory) and their eyes.
+BASELINE_DIRS = ("fixed_gaze", "exo", "no_fovea", "random_eye")
+
+
+@dataclass(frozen=True)
+class BCRLEval:
+    """BC-RL on held-out demos: the policy vs a random eye and the trained baselines."""
+
+    checkpoint: Path
+    """The policy's run directory (its latest checkpoint) or a checkpoint path."""
+    data: Path
+    """Held-out demo dataset (e.g. RUN_DIR/data/heldout, or demos on an unseen background)."""
+    out: Path
+    """Where results.json, results.md and results.png go."""
+    episodes: int = 32
+    """Episodes per method (rounded up to whole batches)."""
+    batch_size: int = 16
+    seed: int = 0
+    settle_steps: int = 3
+    """Consecutive in-view steps that count as settled."""
+    threads: int = 1
+    """Torch CPU threads (0: torch's default); one avoids oversubscription on shared CPUs."""
+
+
+@dataclass
+class Rollouts:
+    """Per-step records of a method's episodes, [E, T] (E episodes of T steps)."""
+
+    view: Tensor
+    fovea: Tensor
+    live: Tensor
+    tool_error: Tensor
+    final_error: Tensor
+    frechet: Tensor
+    jumps: Tensor
+
+
+def load_run(path: str | Path) -> tuple[FoRT, dict[str, Any], PlaybackConfig]:
+    """A BC-RL run's model (eval mode), its config and its playback settings."""
+    fort, run = load_fort(path)
+    if run.get("recipe") != "bcrl":
+        raise ValueError(f"{path}: not a BC-RL run (its config.json says {run.get('recipe')!r})")
+    return fort, run, PlaybackConfig(**run["playback"])
+
+
+def rollout(
+    fort: FoRT,
+    run: dict[str, Any],
+    playback: PlaybackConfig,
+    cfg: BCRLEval,
+    eye: str,
+) -> Rollouts:
+    """Roll ``fort``'s hand out on ``cfg.data`` with the eye ``eye`` ("policy", "random",
+    "fixed_gaze" or "exo") and record every step."""
+    torch.manual_seed(cfg.seed)
+    hand = make_hand_module(fort)
+    env = make_bcrl_env(
+        cfg.data, fort, make_hand_module(fort), playback, batch_size=cfg.batch_size,
+        action_set=run["action_set"], seed=cfg.seed,
+    )  # fmt: skip
+    if eye == "policy":
+        policy: Any = make_eye_operator(fort, precomputed_features=True).get_policy_operator()
+    elif eye == "random":
+        policy = RandomPolicy(env.action_spec)
+    else:
+        policy = fixed_gaze_eye(eye, ACTION_SETS[run["action_set"]])
+    reward = hand_reward_of(env)
+    rounds = -(-cfg.episodes // cfg.batch_size)
+    records: list[dict[str, Tensor]] = []
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        for _ in range(rounds):
+            td = env.rollout(
+                playback.episode_steps, policy, break_when_any_done=False, auto_reset=True
+            )
+            records.append(_score(td, fort, hand, reward))
+    env.close()
+    return Rollouts(**{k: torch.cat([r[k] for r in records]) for k in records[0]})
+
+
+def _score(td: TensorDictBase, fort: FoRT, hand, reward) -> dict[str, Tensor]:
+    """Per-step scores of one [B, T] rollout, on the observations the actions were taken from."""
+    chunk = hand(td.copy())["hand_chunk"]
+    valid = td["demo_chunk_valid"]
+    joints = td["demo_joints"]
+    paths = reward.paths(torch.stack((chunk, td["demo_chunk"])), joints.expand(2, *joints.shape))
+    pred, demo = paths.unbind(0)
+    err = (pred - demo).norm(dim=-1)  # (B, T, K)
+    n = valid.sum(-1)
+    last = (n - 1).clamp_min(0)
+    view, fovea = target_visibility(td, fort.config.pyramid)
+    target = td["target_direction"]
+    jumps = torch.zeros_like(view)
+    jumps[:, 1:] = (target[:, 1:] - target[:, :-1]).norm(dim=-1) > 1e-6
+    paused = td["paused"].squeeze(-1)
+    return {
+        "view": view,
+        "fovea": fovea,
+        "live": ~paused & (n > 0),
+        "tool_error": (err * valid).sum(-1) / n.clamp_min(1),
+        "final_error": err.gather(-1, last.unsqueeze(-1)).squeeze(-1),
+        "frechet": masked_path_distance(pred, demo, valid, "frechet"),
+        "jumps": jumps & ~paused,
+    }
+
+
+def summarize(r: Rollouts, step_s: float, settle_steps: int = 3) -> dict[str, float]:
+    """The metrics of the module docstring from one method's rollouts."""
+    live = r.live
+    n = live.sum().clamp_min(1)
+
+    def mean(x: Tensor) -> float:
+        return float((x.double() * live).sum() / n)
+
+    times, settled = [], []
+    view = r.view.numpy()
+    for e, t in zip(*np.nonzero(r.jumps.numpy()), strict=True):
+        run = 0
+        for s in range(t, view.shape[1]):
+            run = run + 1 if view[e, s] else 0
+            if run >= settle_steps:
+                times.append((s - settle_steps + 1 - t) * step_s)
+                settled.append(1.0)
+                break
+        else:
+            times.append((view.shape[1] - t) * step_s)
+            settled.append(0.0)
+    return {
+        "target_in_view": mean(r.view),
+        "target_in_fovea": mean(r.fovea),
+        "tool_error_m": mean(r.tool_error),
+        "final_tool_error_m": mean(r.final_error),
+        "frechet_m": mean(r.frechet),
+        "settling_time_s": float(np.mean(times)) if times else float("nan"),
+        "settled": float(np.mean(settled)) if settled else float("nan"),
+        "steps": float(live.sum()),
+    }
+
+
+def evaluate_bcrl(cfg: BCRLEval) -> dict[str, dict[str, float]]:
+    """Evaluate the policy, the random eye and every baseline found in the run directory;
+    writes DIR/results.json, DIR/results.md and DIR/results.png. Returns the table."""
+    fort, run, playback = load_run(cfg.checkpoint)
+    ds = DemoDataset.open(cfg.data)
+    step_s = playback.speedup / ds.meta.fps
+    methods: dict[str, tuple[FoRT, dict[str, Any], PlaybackConfig, str]] = {
+        "policy": (fort, run, playback, "policy"),
+        "random_eye": (fort, run, playback, "random"),
+    }
+    run_dir = run_dir_of(cfg.checkpoint)
+    for name in BASELINE_DIRS:
+        if (run_dir / name / "checkpoints").is_dir():
+            b_fort, b_run, b_play = load_run(run_dir / name)
+            methods[name] = (b_fort, b_run, b_play, b_run["eye"])
+    table, sources = {}, {}
+    for name, (m_fort, m_run, m_play, eye) in methods.items():
+        # Every method plays the held-out demos the same way (the policy run's timing).
+        m_play = dataclasses.replace(
+            m_play, episode_steps=playback.episode_steps, paused_steps=playback.paused_steps,
+            speedup=playback.speedup,
+        )  # fmt: skip
+        table[name] = summarize(rollout(m_fort, m_run, m_play, cfg, eye), step_s, cfg.settle_steps)
+        sources[name] = str(latest(run_dir if name in ("policy", "random_eye") else run_dir / name))
+    if "fixed_gaze" in table:
+        ratio = table["policy"]["tool_error_m"] / max(table["fixed_gaze"]["tool_error_m"], 1e-12)
+        table["policy"]["tool_error_vs_fixed_gaze"] = ratio
+    meta = {
+        "data": str(cfg.data),
+        "episodes_per_method": -(-cfg.episodes // cfg.batch_size) * cfg.batch_size,
+        "seed": cfg.seed,
+        "step_s": step_s,
+        "checkpoints": sources,
+        "eye_actions": "sampled",
+    }
+    write_results(cfg.out, table, meta)
+    plot_results(cfg.out / "results.png", table)
+    return table
+
+
+def plot_results(path: Path, table: dict[str, dict[str, float]]) -> Path:
+    """Bars per method: target in view / in fovea (left), tool errors in cm (right)."""
+    names = list(table)
+    x = np.arange(len(names))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(4 + 1.6 * len(names), 4))
+    a.bar(x - 0.2, [table[n]["target_in_view"] for n in names], 0.4, label="in view")
+    a.bar(x + 0.2, [table[n]["target_in_fovea"] for n in names], 0.4, label="in fovea")
+    a.set_ylim(0, 1)
+    a.set_title("target visibility (non-paused steps)")
+    b.bar(x - 0.2, [100 * table[n]["tool_error_m"] for n in names], 0.4, label="mean")
+    b.bar(x + 0.2, [100 * table[n]["final_tool_error_m"] for n in names], 0.4, label="final")
+    b.set_ylabel("cm")
+    b.set_title("hand tool error")
+    for ax in (a, b):
+        ax.set_xticks(x, names, rotation=20)
+        ax.legend()
+    fig.tight_layout()
+    try:
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=100)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def main(cfg: BCRLEval) -> int:
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    table = evaluate_bcrl(cfg)
+    print(markdown_table(table))
+    print(f"results: {cfg.out / 'results.json'}")
+    print(json.dumps({k: {m: round(v, 4) for m, v in r.items()} for k, r in table.items()}))
+    return 0

@@ -1,0 +1,324 @@
+"""BC-RL: the eye learns where to look so that the hand can act (the paper's core loop).
+
+Each iteration collects whole episodes of demo playback with the eye policy; the hand (behaviour
+cloning) predicts action chunks from what the eye sees, and the eye is paid minus the distance
+between the hand's and the demo's tool paths (eyerl.rewards.HandReward). Then PPO updates the
+eye and an L1 loss updates the hand on the same rollouts, each with its own AdamW.
+
+Usage:
+    python recipes/bcrl_train.py --preset smoke --out runs/bcrl_smoke
+    python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl          # + fixed-gaze baseline
+    python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl --resume
+    python recipes/bcrl_train.py --preset paper --data DEMOS --init runs/avp --out runs/bcrl
+    torchrun --nproc_per_node 2 recipes/bcrl_train.py --preset smoke --out runs/bcrl_ddp
+
+Without ``--data`` a synthetic reach dataset on ``--background`` is written to RUN_DIR/data/train
+(deterministic in ``--synth.seed``), with held-out sets next to it (``heldout``: same scene, new
+seed; ``unseen_background``: another panorama). ``--init`` starts from an AVP run (its target
+token goes unused: BC-RL has no target view, so the token is zeros). Baselines (``--baselines``)
+train after the policy, on the same data and budget, into RUN_DIR/<name>. Writes
+RUN_DIR/checkpoints/, RUN_DIR/log/ (CSV) and RUN_DIR/config.json. Evaluate with
+``python recipes/evaluate.py bcrl --checkpoint RUN_DIR --data RUN_DIR/data/heldout --out DIR``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import RandomPolicy
+from torchrl.record.loggers.csv import CSVLogger
+from tqdm import tqdm
+
+from eyerl.data import SynthConfig, assets_dir, write_synth_dataset
+from eyerl.envs import ACTION_SETS
+from eyerl.models import PRESETS as MODELS
+from eyerl.models import make_eye_operator, make_hand_module
+from eyerl.models.fort import FoRT
+from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
+from eyerl.train.bcrl import (
+    BCConfig,
+    EyeKind,
+    HandLearner,
+    PlaybackConfig,
+    fixed_gaze_eye,
+    make_bcrl_env,
+    target_visibility,
+)
+from eyerl.train.checkpoint import Progress, latest, rotation
+from eyerl.train.cli import preset_cli
+from eyerl.train.distributed import (
+    DistContext,
+    assert_synchronised,
+    broadcast_parameters,
+    init_distributed,
+    shutdown_distributed,
+)
+from eyerl.train.loading import load_fort
+
+Model = Literal["tiny", "cpu-bcrl", "cpu-bcrl-no-fovea", "cpu-demo", "paper", "release", "no-fovea"]
+Baseline = Literal["fixed_gaze", "random_eye", "exo", "no_fovea"]
+NO_FOVEA: dict[str, Model] = {"cpu-bcrl": "cpu-bcrl-no-fovea", "paper": "no-fovea"}
+UNSEEN_BACKGROUND = "pedestrian_overpass_1024x512.hdr"
+
+
+@dataclass(frozen=True)
+class BCRLConfig:
+    """A BC-RL run. Presets below; any field can be overridden on the command line."""
+
+    out: Path = Path("runs/bcrl")
+    """Run directory."""
+    data: Path | None = None
+    """Demo dataset; None synthesises one into RUN_DIR/data/train (see ``synth``)."""
+    background: Path = assets_dir() / "jordan_pond_4096x2048.jpg"
+    """Panorama (or 360 video) the synthetic demos are played on."""
+    synth: SynthConfig = SynthConfig(
+        episodes=64, seconds=10.0, fps=15.0, width=512, chunk_length=15, crf=0,
+        placement_bins=(12, 3),
+    )  # fmt: skip
+    """Synthetic demos (cpu-demo: lossless videos, so repeated frames hit the feature cache; 36
+    target places, revisited by the held-out seeds as in a robot's own workspace)."""
+    eval_sets: bool = True
+    """With synthetic data, also write RUN_DIR/data/heldout and RUN_DIR/data/unseen_background."""
+    eye: EyeKind = "policy"
+    """The eye: "policy" (PPO), or a scripted baseline eye (the hand alone is trained)."""
+    model: Model = "cpu-bcrl"
+    init: Path | None = None
+    """An AVP run directory or checkpoint to start from (same model preset)."""
+    playback: PlaybackConfig = PlaybackConfig(
+        speedup=1.0, frames="distinct", parameterization="relative"
+    )
+    """Demo playback (cpu-demo: 15 fps demos at 1x, a 15 Hz env as the paper's 30 fps at 2x;
+    relative chunks, which hold still exactly while the arm hovers)."""
+    batch_size: int = 16
+    """Environments per process."""
+    iterations: int = 60
+    action_set: Literal["paper", "release"] = "paper"
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(entropy_coeff=0.01, lr=5e-4, epochs=3))
+    bc: BCConfig = BCConfig(minibatch_episodes=2)
+    baselines: tuple[Baseline, ...] = ()
+    """Baselines trained after the policy, each into RUN_DIR/<name>."""
+    checkpoint_every: int = 5
+    resume: bool = False
+    """Continue from the run directory's latest checkpoint."""
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 1
+    """Torch CPU threads per process (0: torch's default). One avoids OpenMP oversubscription,
+    which slows small models several-fold on shared CPUs."""
+
+
+_BASE = BCRLConfig()
+PRESETS: dict[str, BCRLConfig] = {
+    "smoke": dataclasses.replace(
+        _BASE, model="tiny", batch_size=2, iterations=2, checkpoint_every=1, eval_sets=False,
+        synth=SynthConfig(episodes=2, seconds=3.0, fps=15.0, width=256, chunk_length=6, crf=0),
+        playback=PlaybackConfig(episode_steps=8, paused_steps=2, speedup=1.0, frames="distinct"),
+        ppo=PPOConfig(entropy_coeff=0.01, lr=5e-4, epochs=1, minibatch_episodes=1),
+        bc=BCConfig(epochs=1, minibatch_episodes=1), baselines=("fixed_gaze",),
+    ),
+    "cpu-demo": dataclasses.replace(_BASE, baselines=("fixed_gaze",)),
+    "paper": dataclasses.replace(
+        _BASE, model="paper", iterations=3400, device="cuda", threads=0,
+        playback=PlaybackConfig(frames="cache"),
+        synth=SynthConfig(episodes=64, seconds=12.0, fps=30.0, width=1024, crf=0),
+        ppo=PPOConfig(entropy_coeff=0.01, lr=5e-4), bc=BCConfig(epochs=10),
+    ),
+    "release": dataclasses.replace(
+        _BASE, model="release", action_set="release", iterations=3400, device="cuda", threads=0,
+        playback=PlaybackConfig(frames="cache", distance="chamfer"),
+        synth=SynthConfig(episodes=64, seconds=12.0, fps=30.0, width=1024, crf=0),
+        ppo=PPOConfig(entropy_coeff=0.01, lr=5e-4), bc=BCConfig(epochs=10),
+    ),
+}  # fmt: skip
+
+
+def prepare_data(cfg: BCRLConfig, is_main: bool) -> Path:
+    """The training dataset: ``cfg.data``, or synthetic sets in RUN_DIR/data (written once)."""
+    if cfg.data is not None:
+        return cfg.data
+    root = cfg.out / "data"
+    sets = {"train": (cfg.background, cfg.synth)}
+    if cfg.eval_sets:
+        held = dataclasses.replace(cfg.synth, seed=cfg.synth.seed + 1000, episodes=16)
+        sets["heldout"] = (cfg.background, held)
+        sets["unseen_background"] = (assets_dir() / UNSEEN_BACKGROUND, held)
+    for name, (background, synth) in sets.items():
+        if is_main and not (root / name).exists():
+            write_synth_dataset(background, root / name, synth)
+    return root / "train"
+
+
+def build_fort(cfg: BCRLConfig):
+    """The model (same initial weights on every rank), optionally from an AVP checkpoint."""
+    torch.manual_seed(cfg.seed)
+    n_actions = ACTION_SETS[cfg.action_set].n
+    fort = dataclasses.replace(MODELS[cfg.model], n_actions=n_actions).setup()
+    if cfg.init is not None:
+        avp, run = load_fort(cfg.init)
+        if (run.get("model"), run.get("action_set")) != (cfg.model, cfg.action_set):
+            raise ValueError(
+                f"--init {cfg.init}: trained with model {run.get('model')!r} and action set "
+                f"{run.get('action_set')!r}; this run needs {cfg.model!r}, {cfg.action_set!r}"
+            )
+        fort.load_state_dict(avp.state_dict())
+    return fort.to(cfg.device).train()
+
+
+def main(cfg: BCRLConfig) -> Path:
+    """Train ``cfg``'s run, then its baselines; returns the run's latest checkpoint."""
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    ctx = init_distributed(cfg.device)
+    try:
+        path = train(cfg, ctx)
+        data = prepare_data(cfg, is_main=False)
+        for name in cfg.baselines:
+            train(baseline_config(cfg, name, data), ctx)
+    finally:
+        shutdown_distributed(ctx)
+    return path
+
+
+@dataclass
+class Parts:
+    """A run's objects: the model, the env, the collecting eye, the learners, the collector."""
+
+    fort: FoRT
+    env: TransformedEnv
+    policy: Any
+    eye_learner: PPOLearner | None
+    hand_learner: HandLearner
+    collector: Collector
+    frames: int
+
+
+def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
+    """The model; the env (the frozen backbone's feature cache and the hand reward, which runs
+    its own hand module on the trainer's weights); the eye; the two learners; the collector."""
+    fort = build_fort(cfg)
+    broadcast_parameters(fort, ctx)
+    torch.manual_seed(cfg.seed + 1000 * ctx.rank)  # each rank samples its own actions
+    env = make_bcrl_env(
+        data, fort, make_hand_module(fort), cfg.playback, batch_size=cfg.batch_size,
+        action_set=cfg.action_set, seed=cfg.seed + ctx.rank, device=cfg.device,
+    )  # fmt: skip
+    eye = make_eye_operator(fort, precomputed_features=True)
+    actor, critic = eye.get_policy_operator(), eye.get_value_operator()
+    eye_learner, policy = None, actor
+    if cfg.eye == "policy":
+        eye_learner = PPOLearner(
+            actor, critic, cfg.ppo, cfg.iterations, reduce_gradients=ctx.reduce_gradients
+        )
+    elif cfg.eye == "random":
+        policy = RandomPolicy(env.action_spec)
+    else:
+        policy = fixed_gaze_eye(cfg.eye, ACTION_SETS[cfg.action_set])
+    hand_learner = HandLearner(
+        make_hand_module(fort), fort.hand_parameters() + fort.shared_parameters(), cfg.bc,
+        cfg.iterations, reduce_gradients=ctx.reduce_gradients,
+    )  # fmt: skip
+    frames = cfg.batch_size * cfg.playback.episode_steps  # whole, aligned episodes per batch
+    collector = Collector(
+        env, policy, frames_per_batch=frames, total_frames=-1, reset_at_each_iter=True
+    )
+    return Parts(fort, env, policy, eye_learner, hand_learner, collector, frames)
+
+
+def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    if ctx.is_main:
+        (cfg.out / "config.json").write_text(
+            json.dumps({"recipe": "bcrl", **_jsonable(cfg)}, indent=2)
+        )
+    data = prepare_data(cfg, ctx.is_main)
+    ctx.barrier()
+    parts = build(cfg, ctx, data)
+    fort, collector, frames, iters = parts.fort, parts.collector, parts.frames, cfg.iterations
+    eye_learner, hand_learner = parts.eye_learner, parts.hand_learner
+
+    # Checkpoints: everything needed to continue exactly (rank 0's streams under torchrun).
+    progress = Progress(iteration=0)
+    learners = {"eye_learner": eye_learner} if eye_learner is not None else {}
+    ckpt = make_checkpoint(
+        fort=fort, hand_learner=hand_learner, collector=collector,
+        env_rng=GeneratorState(parts.env.base_env.rng), progress=progress, **learners,
+    )  # fmt: skip
+    rotate = rotation(cfg.out)
+    if cfg.resume and rotate.latest() is not None:  # a baseline may not have started yet
+        ckpt.load(latest(cfg.out))
+    logger = CSVLogger(exp_name="bcrl", log_dir=str(cfg.out / "log")) if ctx.is_main else None
+
+    # The loop: collect, update the eye (PPO on the hand reward), update the hand (BC), log.
+    start = progress["iteration"]
+    bar = tqdm(
+        total=iters, initial=start, desc=f"bcrl {cfg.eye}", unit="it", disable=not ctx.is_main
+    )
+    batches = iter(collector)
+    for it in range(start, iters):
+        t0 = time.perf_counter()
+        batch = next(batches)
+        metrics = rollout_metrics(batch, fort.config.pyramid)
+        if eye_learner is not None:
+            metrics.update(eye_learner.update(batch))
+        metrics.update(hand_learner.update(batch))
+        del batch
+        gc.collect()  # the batch's TensorDicts sit in reference cycles: free them now
+        metrics["frames_per_s"] = frames * ctx.world_size / (time.perf_counter() - t0)
+        metrics = ctx.mean(metrics)
+        progress["iteration"] = it + 1
+        if ctx.is_main:
+            assert logger is not None
+            for key, value in metrics.items():
+                logger.log_scalar(key, value, step=it)
+            if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == iters:
+                rotate.save(ckpt, step=it + 1)
+        bar.set_postfix(
+            reward=f"{metrics['hand_reward']:.3f}", in_view=f"{metrics['target_in_view']:.2f}",
+            bc=f"{metrics['bc_loss']:.3f}", fps=f"{metrics['frames_per_s']:.0f}",
+        )  # fmt: skip
+        bar.update()
+    bar.close()
+    collector.shutdown()
+    assert_synchronised(fort, ctx)
+    return latest(cfg.out)
+
+
+def rollout_metrics(batch, pyramid) -> dict[str, float]:
+    """Hand reward and target visibility over the batch's non-paused steps."""
+    nxt = batch["next"]
+    live = ~nxt["paused"].squeeze(-1)
+    view, fovea = target_visibility(nxt, pyramid)
+    n = live.sum().clamp_min(1)
+    return {
+        "hand_reward": float(nxt["reward"].squeeze(-1)[live].sum() / n),
+        "target_in_view": float(view[live].sum() / n),
+        "target_in_fovea": float(fovea[live].sum() / n),
+    }
+
+
+def baseline_config(cfg: BCRLConfig, name: Baseline, data: Path) -> BCRLConfig:
+    """The run of baseline ``name`` beside ``cfg``'s: same data, model and budget."""
+    base = dataclasses.replace(cfg, out=cfg.out / name, data=data, baselines=(), eval_sets=False)
+    if name == "no_fovea":
+        if cfg.model not in NO_FOVEA:
+            raise ValueError(f"no_fovea: no non-foveal variant of model {cfg.model!r}")
+        return dataclasses.replace(base, model=NO_FOVEA[cfg.model], init=None)
+    eye: EyeKind = {"fixed_gaze": "fixed_gaze", "random_eye": "random", "exo": "exo"}[name]  # type: ignore[assignment]
+    return dataclasses.replace(base, eye=eye)
+
+
+def _jsonable(cfg) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+if __name__ == "__main__":
+    main(preset_cli(PRESETS, default="cpu-demo"))

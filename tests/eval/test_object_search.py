@@ -1,0 +1,100 @@
+"""The object-search protocol: start gazes face away, an oracle beats the random walk, and
+recipes/evaluate.py object-search writes its results for the AVP smoke checkpoint."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from eyerl.data import assets_dir
+from eyerl.envs import make_search_env
+from eyerl.eval import (
+    ObjectSearchProtocol,
+    oracle_policy,
+    run_object_search,
+    success_by_step,
+    summarize_object_search,
+)
+from eyerl.models import PRESETS
+from eyerl.render import angle_between, gaze_direction
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+HELD_OUT = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
+
+
+def object_env(seed: int = 0, batch_size: int = 16, budget: int = 20):
+    return make_search_env(
+        [assets_dir() / n for n in HELD_OUT], batch_size=batch_size, task="object_search",
+        seed=seed, pyramid=PRESETS["tiny"].pyramid, episode_steps=budget, panorama_width=256,
+        continuous_start=False,
+    )  # fmt: skip
+
+
+def test_oracle_finds_objects_the_random_walk_does_not() -> None:
+    protocol = ObjectSearchProtocol(budget=20)
+    env = object_env()
+    oracle = run_object_search(env, oracle_policy(env), protocol, torch.Generator().manual_seed(0))
+    walk = run_object_search(object_env(), None, protocol, torch.Generator().manual_seed(0))
+    # Same env seed and generator: the same objects and start gazes for both.
+    torch.testing.assert_close(oracle.target, walk.target)
+    torch.testing.assert_close(oracle.path[:, 0], walk.path[:, 0])
+    # Every search starts with the object behind the eye.
+    start = gaze_direction(oracle.path[:, 0, 0], oracle.path[:, 0, 1])
+    target = gaze_direction(oracle.target[:, 0], oracle.target[:, 1])
+    assert bool((angle_between(start, target) > math.radians(90)).all())
+
+    o, w = summarize_object_search(oracle, protocol), summarize_object_search(walk, protocol)
+    assert o["success"] >= 0.9 and w["success"] <= 0.2
+    assert o["success"] > w["success"] + 0.5
+    # Turning up to ~180 deg at 10 deg a step takes many steps, never zero.
+    assert 8 <= o["mean_steps"] <= 20
+    assert o["mean_seconds"] == pytest.approx(o["mean_steps"] * protocol.step_seconds)
+    curve = success_by_step(oracle, protocol.budget)
+    assert curve.shape == (21,) and curve[0] == 0 and bool((curve.diff() >= 0).all())
+    assert curve[-1] == pytest.approx(o["success"])
+
+
+def test_protocol_checks_its_env_and_arguments() -> None:
+    with pytest.raises(ValueError, match="budget"):
+        ObjectSearchProtocol(budget=0)
+    with pytest.raises(ValueError, match="episode_steps"):
+        run_object_search(object_env(batch_size=2, budget=5), None, ObjectSearchProtocol(budget=20))
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(name, RECIPES / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_evaluate_object_search_on_the_avp_smoke_checkpoint(tmp_path: Path) -> None:
+    sys.path.insert(0, str(RECIPES))  # avp_pretrain imports the shared loop from scene_search
+    try:
+        avp = load("avp_pretrain")
+    finally:
+        sys.path.remove(str(RECIPES))
+    run = tmp_path / "avp"
+    avp.main(dataclasses.replace(avp.PRESETS["smoke"], out=run))
+    ev = load("evaluate")
+    out = tmp_path / "eval"
+    args = ["object-search", "--checkpoint", str(run), "--out", str(out), "--seeds", "2"]
+    assert ev.main([*args, "--trials", "2", "--budget", "6", "--panorama-width", "256"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    for method in ("policy", "random_walk"):
+        row = results[method]
+        assert 0.0 <= row["success"] <= 1.0
+        for key in ("mean_steps", "mean_seconds", "success_std"):
+            assert isinstance(row[key], float)
+    assert results["meta"]["protocol"]["budget"] == 6
+    for name in ("results.md", "success_by_step.png", "gaze_path.png"):
+        assert (out / name).stat().st_size > 0

@@ -1,0 +1,87 @@
+"""The BC-RL recipe: smoke preset with its fixed-gaze baseline, exact resume, the evaluation
+interface, and a 2-process torchrun (gloo) run."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from eyerl.train.loading import load_fort
+
+ROOT = Path(__file__).resolve().parents[2]
+RECIPES = ROOT / "recipes"
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(name, RECIPES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def weights(run_dir: Path) -> torch.Tensor:
+    fort, _ = load_fort(run_dir)
+    return torch.cat([p.detach().flatten() for p in fort.parameters()])
+
+
+def test_smoke_resume_and_evaluate(tmp_path):
+    bt = load("bcrl_train")
+    smoke = dataclasses.replace(bt.PRESETS["smoke"], iterations=4, checkpoint_every=2)
+    assert smoke.baselines == ("fixed_gaze",)
+    straight = tmp_path / "straight"
+    assert bt.main(dataclasses.replace(smoke, out=straight)).exists()
+    run = json.loads((straight / "config.json").read_text())
+    assert run["recipe"] == "bcrl" and run["eye"] == "policy"
+    assert json.loads((straight / "fixed_gaze" / "config.json").read_text())["eye"] == "fixed_gaze"
+    assert not torch.equal(weights(straight), weights(straight / "fixed_gaze"))
+
+    # Interrupted after iteration 2, before the baseline started: resumed to the end.
+    resumed = tmp_path / "resumed"
+    shutil.copytree(straight, resumed)
+    checkpoints = sorted((resumed / "checkpoints").iterdir())
+    assert len(checkpoints) == 2
+    shutil.rmtree(checkpoints[-1])
+    shutil.rmtree(resumed / "fixed_gaze")
+    bt.main(dataclasses.replace(smoke, out=resumed, resume=True))
+    assert torch.equal(weights(straight), weights(resumed))
+    assert torch.equal(weights(straight / "fixed_gaze"), weights(resumed / "fixed_gaze"))
+
+    logs = list((straight / "log").rglob("*.csv"))
+    names = {p.stem for p in logs}
+    assert {"hand_reward", "target_in_view", "bc_loss", "loss_objective"} <= names
+
+    ev = load("evaluate")
+    out = tmp_path / "eval"
+    argv = ["bcrl", "--checkpoint", str(straight), "--data", str(straight / "data" / "train")]
+    assert ev.main([*argv, "--out", str(out), "--episodes", "4", "--batch-size", "2"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    for method in ("policy", "random_eye", "fixed_gaze"):
+        assert 0.0 <= results[method]["target_in_view"] <= 1.0
+        assert 0.0 <= results[method]["target_in_fovea"] <= results[method]["target_in_view"]
+        assert 0.0 < results[method]["tool_error_m"] < 2.0
+    assert (out / "results.md").exists() and (out / "results.png").exists()
+
+
+def test_torchrun_two_processes_gloo(tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+        "--standalone", str(RECIPES / "bcrl_train.py"), "--preset", "smoke",
+        "--out", str(out),
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert (out / "checkpoints").is_dir() and (out / "fixed_gaze" / "checkpoints").is_dir()
+    # Rank 0 logs; frames per second counts both ranks' environments.
+    assert any(p.stem == "frames_per_s" for p in (out / "log").rglob("*.csv"))
+    assert len(list((out / "checkpoints").iterdir())) == 2

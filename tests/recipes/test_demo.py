@@ -1,0 +1,35 @@
+"""The quickstart recipe end to end on the smoke preset: train, evaluate, video, report."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import av
+
+from tests.recipes.test_scene_search import RECIPES, load
+
+
+def test_demo_trains_evaluates_and_reports(tmp_path, capsys, monkeypatch):
+    monkeypatch.syspath_prepend(str(RECIPES))  # demo.py imports the training and evaluation recipes
+    monkeypatch.delitem(sys.modules, "evaluate", raising=False)
+    demo = load("demo")
+    out = tmp_path / "demo"
+    table = demo.run(demo.DemoConfig(out=out, preset="smoke", seeds=1))
+
+    results = json.loads((out / "eval" / "results.json").read_text())
+    for method in ("policy", "random_walk"):
+        assert 0.0 <= results[method]["exact_match"] <= 1.0
+        assert results[method]["exact_match"] == table[method]["exact_match"]
+    assert (out / "eval" / "exact_match_grid.png").stat().st_size > 0
+    with av.open(str(out / "rollout.mp4")) as video:
+        assert video.streams.video[0].frames > 0
+    printed = capsys.readouterr().out
+    for path in ("checkpoints", "results.json", "gaze_path.png", "rollout.mp4"):
+        assert path in printed, path
+
+    # A finished run is reused (not trained again); a longer budget continues it.
+    smoke = demo.PRESETS["smoke"]
+    assert demo._finished(out / "run", smoke.iterations)
+    assert not demo._finished(out / "run", smoke.iterations + 1)
+    assert not demo._finished(tmp_path / "nothing", 1)
