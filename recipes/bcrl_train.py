@@ -65,7 +65,7 @@ from eyerl.train.distributed import (
 from eyerl.train.loading import load_fort
 
 Model = Literal["tiny", "cpu-bcrl", "cpu-bcrl-no-fovea", "cpu-demo", "paper", "release", "no-fovea"]
-Baseline = Literal["fixed_gaze", "random_eye", "exo", "no_fovea"]
+Baseline = Literal["fixed_gaze", "random_eye_bc", "exo", "no_fovea"]
 NO_FOVEA: dict[str, Model] = {"cpu-bcrl": "cpu-bcrl-no-fovea", "paper": "no-fovea"}
 UNSEEN_BACKGROUND = "pedestrian_overpass_1024x512.hdr"
 
@@ -312,7 +312,7 @@ def baseline_config(cfg: BCRLConfig, name: Baseline, data: Path) -> BCRLConfig:
         if cfg.model not in NO_FOVEA:
             raise ValueError(f"no_fovea: no non-foveal variant of model {cfg.model!r}")
         return dataclasses.replace(base, model=NO_FOVEA[cfg.model], init=None)
-    eye: EyeKind = {"fixed_gaze": "fixed_gaze", "random_eye": "random", "exo": "exo"}[name]  # type: ignore[assignment]
+    eye: EyeKind = {"fixed_gaze": "fixed_gaze", "random_eye_bc": "random", "exo": "exo"}[name]  # type: ignore[assignment]
     return dataclasses.replace(base, eye=eye)
 
 

@@ -14,7 +14,8 @@ out (sampled eye actions, as in training) and scored on their non-paused steps:
 
 Methods: "policy" (the run's eye and hand), "random_eye" (the run's hand with uniformly random
 eye actions), and the baselines trained beside it in the run directory (RUN_DIR/fixed_gaze: a
-hand trained with the eye frozen at neutral; RUN_DIR/exo, RUN_DIR/no_fovea, RUN_DIR/random_eye).
+hand trained with the eye frozen at neutral; RUN_DIR/exo: the eye held on the workspace;
+RUN_DIR/no_fovea: the non-foveal model; RUN_DIR/random_eye_bc: a hand trained beside a random eye).
 """
 
 from __future__ import annotations
@@ -37,8 +38,7 @@ from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_ty
 
 from eyerl.data import DemoDataset
 from eyerl.envs import ACTION_SETS
-from eyerl.eval.report import markdown_table, write_results
-from eyerl.io import atomic_path
+from eyerl.eval.report import markdown_table, save_figure, write_results
 from eyerl.models import make_eye_operator, make_hand_module
 from eyerl.models.fort import FoRT
 from eyerl.rewards.hand import masked_path_distance
@@ -53,7 +53,7 @@ from eyerl.train.checkpoint import latest
 from eyerl.train.loading import load_fort, run_dir_of
 
 #: Baseline run directories (inside the policy's run directory) and their eyes.
-BASELINE_DIRS = ("fixed_gaze", "exo", "no_fovea", "random_eye")
+BASELINE_DIRS = ("fixed_gaze", "exo", "no_fovea", "random_eye_bc")
 
 
 @dataclass(frozen=True)
@@ -247,12 +247,7 @@ def plot_results(path: Path, table: dict[str, dict[str, float]]) -> Path:
         ax.set_xticks(x, names, rotation=20)
         ax.legend()
     fig.tight_layout()
-    try:
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=100)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def main(cfg: BCRLEval) -> int:

@@ -75,7 +75,7 @@ def plot_grid(
     ax.set_title(title)
     fig.colorbar(im, ax=ax)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def plot_curves(
@@ -98,7 +98,7 @@ def plot_curves(
     ax.legend()
     ax.set_title(title)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def plot_gaze_path(
@@ -130,10 +130,12 @@ def plot_gaze_path(
     ax.legend(loc="lower right")
     ax.set_title(title)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, path)
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: str | Path) -> Path:
+    """Write a matplotlib figure as a PNG atomically, then close it."""
+    path = Path(path)
     try:
         with atomic_path(path, suffix=".png") as tmp:
             fig.savefig(tmp, dpi=100)

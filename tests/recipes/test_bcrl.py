@@ -4,33 +4,17 @@ interface, and a 2-process torchrun (gloo) run."""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import torch
 
-from eyerl.train.loading import load_fort
+from tests.recipes.test_scene_search import RECIPES, fort_weights, load
 
-ROOT = Path(__file__).resolve().parents[2]
-RECIPES = ROOT / "recipes"
-
-
-def load(name: str):
-    spec = importlib.util.spec_from_file_location(name, RECIPES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def weights(run_dir: Path) -> torch.Tensor:
-    fort, _ = load_fort(run_dir)
-    return torch.cat([p.detach().flatten() for p in fort.parameters()])
+ROOT = RECIPES.parent
 
 
 def test_smoke_resume_and_evaluate(tmp_path):
@@ -42,7 +26,7 @@ def test_smoke_resume_and_evaluate(tmp_path):
     run = json.loads((straight / "config.json").read_text())
     assert run["recipe"] == "bcrl" and run["eye"] == "policy"
     assert json.loads((straight / "fixed_gaze" / "config.json").read_text())["eye"] == "fixed_gaze"
-    assert not torch.equal(weights(straight), weights(straight / "fixed_gaze"))
+    assert not torch.equal(fort_weights(straight), fort_weights(straight / "fixed_gaze"))
 
     # Interrupted after iteration 2, before the baseline started: resumed to the end.
     resumed = tmp_path / "resumed"
@@ -52,8 +36,8 @@ def test_smoke_resume_and_evaluate(tmp_path):
     shutil.rmtree(checkpoints[-1])
     shutil.rmtree(resumed / "fixed_gaze")
     bt.main(dataclasses.replace(smoke, out=resumed, resume=True))
-    assert torch.equal(weights(straight), weights(resumed))
-    assert torch.equal(weights(straight / "fixed_gaze"), weights(resumed / "fixed_gaze"))
+    assert torch.equal(fort_weights(straight), fort_weights(resumed))
+    assert torch.equal(fort_weights(straight / "fixed_gaze"), fort_weights(resumed / "fixed_gaze"))
 
     logs = list((straight / "log").rglob("*.csv"))
     names = {p.stem for p in logs}
