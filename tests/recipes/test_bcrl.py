@@ -69,3 +69,16 @@ def test_torchrun_two_processes_gloo(tmp_path):
     # Rank 0 logs; frames per second counts both ranks' environments.
     assert any(p.stem == "frames_per_s" for p in (out / "log").rglob("*.csv"))
     assert len(list((out / "checkpoints").iterdir())) == 2
+
+
+def test_bcrl_smoke_eye_drives_the_real_robot_env_on_fakes(tmp_path, monkeypatch):
+    # The BC-RL recipe's smoke checkpoint runs unchanged for 100 steps on the real-robot env
+    # (simulated motors on a virtual CAN bus, a camera rendering a panorama); eye only for now.
+    monkeypatch.syspath_prepend(str(RECIPES))
+    bt = load("bcrl_train")
+    run = tmp_path / "run"
+    bt.main(dataclasses.replace(bt.PRESETS["smoke"], out=run, iterations=1, baselines=()))
+    deploy = load("deploy")
+    gazes = deploy.main(deploy.DeployConfig(eye=run, backend="fake", steps=100, pace=False))
+    assert len(gazes) == 100
+    assert len({(round(a, 3), round(e, 3)) for a, e in gazes}) > 5  # the eye moved
