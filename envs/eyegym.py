@@ -406,10 +406,7 @@ class EyeGym(EnvBase):
             s["step"][rows] = 0
             if self.demos is None:
                 tex, angles, radius, fov = self._draw_targets(len(rows), torch.stack((az, el), -1))
-                s["texture"][rows] = tex
-                s["target_angles"][rows] = angles
-                s["target_radius"][rows] = radius
-                self._set_target_views(rows, self._target_views(rows, angles, fov, tex))
+                self._place_targets(rows, tex, angles, radius, fov)
         return self._observe(torch.zeros(n, 1, dtype=torch.bool))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -463,14 +460,13 @@ class EyeGym(EnvBase):
     def set_targets(self, rows: Tensor, textures: Tensor, angles: Tensor, fov_deg: float) -> None:
         """Place scene-search targets by hand (evaluation): for each row, the panorama (texture
         index), the target direction (azimuth, elevation) rad and its view's FOV (deg)."""
-        s = self._state
-        rows = rows.long().cpu()
-        s["texture"][rows] = textures.long().cpu()
-        s["target_angles"][rows] = angles.double().cpu()
-        s["target_radius"][rows] = math.radians(fov_deg) / 2
-        fov = torch.full((len(rows),), float(fov_deg), dtype=torch.float64)
-        self._set_target_views(
-            rows, self._target_views(rows, s["target_angles"][rows], fov, s["texture"][rows])
+        n = len(rows)
+        self._place_targets(
+            rows.long().cpu(),
+            textures.long().cpu(),
+            angles.double().cpu(),
+            torch.full((n,), math.radians(fov_deg) / 2, dtype=torch.float64),
+            torch.full((n,), float(fov_deg), dtype=torch.float64),
         )
 
     def _retarget(self, rows: Tensor) -> None:
@@ -478,9 +474,17 @@ class EyeGym(EnvBase):
         s = self._state
         gaze = torch.stack((s["azimuth"][rows], s["elevation"][rows]), -1)
         _, angles, radius, fov = self._draw_targets(len(rows), gaze)
+        self._place_targets(rows, s["texture"][rows], angles, radius, fov)
+
+    def _place_targets(
+        self, rows: Tensor, textures: Tensor, angles: Tensor, radius: Tensor, fov_deg: Tensor
+    ) -> None:
+        """Store ``rows``' targets (panorama, angles rad, radius rad) and render their views."""
+        s = self._state
+        s["texture"][rows] = textures
         s["target_angles"][rows] = angles
         s["target_radius"][rows] = radius
-        self._set_target_views(rows, self._target_views(rows, angles, fov, s["texture"][rows]))
+        self._set_target_views(rows, self._target_views(rows, angles, fov_deg, textures))
 
     def _set_target_views(self, rows: Tensor, views: Tensor) -> None:
         """Copy-on-write: observations hand out the state's tensor without copying it each step,
