@@ -116,24 +116,38 @@ class FakeCamera:
 
     Args:
         panorama: (3, H, W) uint8 equirect image.
-        camera: the camera model (use a downscaled one for speed in tests).
+        camera: the camera model (the frames are its size).
         gaze: a callable returning the current (azimuth, elevation) in radians, e.g.
             ``gimbal.read_angles``.
+        render_scale: render through the same lens at this fraction of the camera's size and
+            resize up (bilinear). Full-size fisheye maps cost ~0.2 s for each new elevation on
+            a CPU; 0.25 keeps a fake robot near 30 Hz with 1/4 of the detail.
     """
 
     def __init__(
-        self, panorama: torch.Tensor, camera: FisheyeCamera, gaze: Callable[[], tuple[float, float]]
+        self,
+        panorama: torch.Tensor,
+        camera: FisheyeCamera,
+        gaze: Callable[[], tuple[float, float]],
+        *,
+        render_scale: float = 1.0,
     ):
+        if not 0 < render_scale <= 1:
+            raise ValueError(f"FakeCamera: render_scale must be in (0, 1], got {render_scale}")
         self.textures = EquirectTextures.from_images(panorama)
         self.camera = camera
+        self.render_camera = camera if render_scale == 1 else camera.scaled(render_scale)
         self.gaze = gaze
         self.frames = 0
 
     def read(self, timeout: float = 1.0) -> tuple[np.ndarray, float]:
         az, el = self.gaze()
-        view = render(self.textures, [az], [el], self.camera)[0]
+        image = as_numpy_image(render(self.textures, [az], [el], self.render_camera)[0])
+        if self.render_camera is not self.camera:
+            size = (self.camera.width, self.camera.height)
+            image = cv2.resize(image, size, interpolation=cv2.INTER_LINEAR)
         self.frames += 1
-        return as_numpy_image(view), time.monotonic()
+        return image, time.monotonic()
 
     def close(self) -> None:
         pass

@@ -88,6 +88,18 @@ class ServoLoop:
         with self._lock:
             self.follower.add_chunk(chunk, timestamp)
 
+    def joints(self) -> Float[np.ndarray, " 6"]:
+        """The arm's measured joints (rad), read between control cycles; raises the loop's fault
+        if it has stopped."""
+        self._raise_pending()
+        with self._lock:
+            return np.asarray(self.follower.arm.get_joints(), dtype=np.float64)
+
+    def target(self, now: float) -> Float[np.ndarray, " J"] | None:
+        """The follower's ensembled (7,) target at clock time ``now`` (thread-safe)."""
+        with self._lock:
+            return self.follower.target(now)
+
     def close(self) -> None:
         """Stop the thread and the arm; raises the loop's fault if there was one."""
         self._stop.set()

@@ -62,7 +62,7 @@ from eyerl.train.distributed import (
     init_distributed,
     shutdown_distributed,
 )
-from eyerl.train.loading import load_fort
+from eyerl.train.loading import HandSpec, load_fort, save_hand_spec
 
 Model = Literal["tiny", "cpu-bcrl", "cpu-bcrl-no-fovea", "cpu-demo", "paper", "release", "no-fovea"]
 Baseline = Literal["fixed_gaze", "random_eye_bc", "exo", "no_fovea"]
@@ -242,6 +242,9 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
     data = prepare_data(cfg, ctx.is_main)
     ctx.barrier()
     parts = build(cfg, ctx, data)
+    if ctx.is_main:  # what the hand's chunks mean, for deployment without the dataset
+        demos = parts.env.base_env.demos
+        save_hand_spec(cfg.out, HandSpec(demos.codec, 1.0 / demos.dataset.meta.fps))
     fort, collector, frames, iters = parts.fort, parts.collector, parts.frames, cfg.iterations
     eye_learner, hand_learner = parts.eye_learner, parts.hand_learner
 

@@ -155,6 +155,16 @@ class ChunkCodec:
         self._state = (stats.absolute.centre, stats.absolute.half_range)
         self._chunk = (chunk.centre, chunk.half_range)
 
+    def to_json(self) -> dict[str, Any]:
+        return {"parameterization": self.parameterization, "stats": self.stats.to_json()}
+
+    @classmethod
+    def from_json(cls, obj: Any, where: str) -> ChunkCodec:
+        """The codec :meth:`to_json` wrote; ``where`` names the source in errors."""
+        if not isinstance(obj, dict) or obj.get("parameterization") not in ("absolute", "relative"):
+            raise ValueError(f"{where}: needs parameterization 'absolute' or 'relative' and stats")
+        return cls(DemoStats.from_json(obj.get("stats"), f"{where}.stats"), obj["parameterization"])
+
     @staticmethod
     def _t(x: np.ndarray, like: Tensor) -> Tensor:
         return torch.as_tensor(x, dtype=like.dtype, device=like.device)

@@ -190,6 +190,17 @@ class FisheyeCamera(_Camera):
             (float(D[0]), float(D[1]), float(D[2]), float(D[3])),
         )  # fmt: skip
 
+    def scaled(self, factor: float) -> FisheyeCamera:
+        """The same lens on a sensor ``factor`` times the size (pixel centres stay aligned:
+        c' = (c + 0.5) f - 0.5)."""
+        if not factor > 0:
+            raise ValueError(f"FisheyeCamera.scaled: factor must be positive, got {factor}")
+        w, h = max(1, round(self.width * factor)), max(1, round(self.height * factor))
+        sx, sy = w / self.width, h / self.height
+        fx, fy, cx, cy = self.K
+        K = (fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
+        return FisheyeCamera(w, h, K, self.D)
+
     @property
     def K_matrix(self) -> np.ndarray:
         fx, fy, cx, cy = self.K

@@ -4,18 +4,26 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from eyerl.data.stats import ChunkCodec
 from eyerl.envs import ACTION_SETS
+from eyerl.io import write_bytes
 from eyerl.models import PRESETS as MODELS
 from eyerl.models.fort import FoRT
 from eyerl.train.checkpoint import latest, make_checkpoint
 
 
 def run_dir_of(path: str | Path) -> Path:
-    """The run directory of a run directory or of one of its checkpoints."""
-    p = latest(path)
+    """The run directory of a run directory (it holds config.json or checkpoints/) or of one of
+    its checkpoints."""
+    p = Path(path)
+    if (p / "config.json").is_file() or (p / "checkpoints").is_dir():
+        return p
+    p = latest(p)
     return p.parent.parent if p.parent.name == "checkpoints" else p.parent
 
 
@@ -34,3 +42,45 @@ def load_fort(checkpoint: str | Path) -> tuple[FoRT, dict[str, Any]]:
     ).setup()
     make_checkpoint(fort=fort).load(path, components=["fort"])
     return fort.eval(), run
+
+
+#: The file in a BC-RL run directory that says what the hand's chunks mean.
+HAND_FILE = "hand.json"
+
+
+@dataclass(frozen=True)
+class HandSpec:
+    """What a trained hand's chunks mean, so it can drive an arm without its dataset.
+
+    Args:
+        codec: the dataset's chunk codec (normalisation; absolute or relative chunks).
+        step_period: seconds between a chunk's rows (the demos' frame period, 1 / fps).
+    """
+
+    codec: ChunkCodec
+    step_period: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.step_period) and self.step_period > 0):
+            raise ValueError(f"HandSpec: step_period must be positive, got {self.step_period}")
+
+
+def save_hand_spec(run_dir: str | Path, spec: HandSpec) -> Path:
+    """Write RUN_DIR/hand.json atomically."""
+    obj = {"codec": spec.codec.to_json(), "step_period_s": spec.step_period}
+    return write_bytes(Path(run_dir) / HAND_FILE, json.dumps(obj, indent=2).encode())
+
+
+def load_hand_spec(checkpoint: str | Path) -> HandSpec:
+    """The hand spec of a run directory or of one of its checkpoints."""
+    path = run_dir_of(checkpoint) / HAND_FILE
+    if not path.exists():
+        raise FileNotFoundError(
+            f"{path}: missing; only BC-RL runs (recipes/bcrl_train.py) train a hand"
+        )
+    try:
+        obj = json.loads(path.read_text())
+        period = float(obj["step_period_s"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"{path}: not a hand spec ({error})") from None
+    return HandSpec(ChunkCodec.from_json(obj.get("codec"), f"{path}: codec"), period)

@@ -43,6 +43,31 @@ def test_fake_camera_renders_at_the_gimbal_angles(jordan_pond_small):
     assert np.abs(a.astype(int) - b.astype(int)).mean() > 5  # turning the eye changes the view
 
 
+def test_fake_camera_at_a_lower_render_scale_sees_the_same_scene(jordan_pond_small):
+    # Rendering through the scaled lens and resizing up gives the full-size frame, blurred.
+    cam = FisheyeCamera(192, 120, (106.0, 106.0, 95.5, 59.5), (-0.06, 0.0, 0.0, 0.0))
+    full = FakeCamera(jordan_pond_small, cam, lambda: (0.4, 0.2)).read()[0].astype(float)
+    fast = FakeCamera(jordan_pond_small, cam, lambda: (0.4, 0.2), render_scale=0.5)
+    half = fast.read()[0].astype(float)
+    turned = FakeCamera(jordan_pond_small, cam, lambda: (0.6, 0.2), render_scale=0.5)
+    assert half.shape == full.shape == (120, 192, 3)
+    # Much closer to the full render than a view 11 degrees away is.
+    assert np.abs(half - full).mean() < 0.4 * np.abs(turned.read()[0] - full).mean()
+    with pytest.raises(ValueError, match="render_scale"):
+        FakeCamera(jordan_pond_small, cam, lambda: (0.0, 0.0), render_scale=0.0)
+
+
+def test_a_scaled_fisheye_keeps_every_ray_on_the_same_relative_pixel():
+    cam = FisheyeCamera(1920, 1200, (1059.0, 1059.0, 959.5, 599.5), (-0.06, 0.01, 0.0, 0.0))
+    small = cam.scaled(0.25)
+    assert (small.width, small.height) == (480, 300)
+    d = torch.tensor([[0.3, -0.2, 1.0], [-0.5, 0.4, 0.8]], dtype=torch.float64)
+    u, v, _ = cam.project(d)
+    us, vs, _ = small.project(d)
+    torch.testing.assert_close((us + 0.5) * 4 - 0.5, u)
+    torch.testing.assert_close((vs + 0.5) * 4 - 0.5, v)
+
+
 def _board_image(
     cam: FisheyeCamera, board: Checkerboard, R: np.ndarray, t: np.ndarray
 ) -> np.ndarray:

@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import torch
 
 from tests.recipes.test_scene_search import RECIPES, fort_weights, load
@@ -71,14 +72,41 @@ def test_torchrun_two_processes_gloo(tmp_path):
     assert len(list((out / "checkpoints").iterdir())) == 2
 
 
-def test_bcrl_smoke_eye_drives_the_real_robot_env_on_fakes(tmp_path, monkeypatch):
+def test_bcrl_smoke_checkpoint_drives_eye_and_arm_on_fakes(tmp_path, monkeypatch):
     # The BC-RL recipe's smoke checkpoint runs unchanged for 100 steps on the real-robot env
-    # (simulated motors on a virtual CAN bus, a camera rendering a panorama); eye only for now.
+    # (simulated eye motors on a virtual CAN bus, a camera rendering a panorama), and its hand's
+    # chunks drive a fake arm through the chunk follower, within the joint speed limit.
     monkeypatch.syspath_prepend(str(RECIPES))
     bt = load("bcrl_train")
     run = tmp_path / "run"
     bt.main(dataclasses.replace(bt.PRESETS["smoke"], out=run, iterations=1, baselines=()))
+    assert (run / "hand.json").exists()
     deploy = load("deploy")
-    gazes = deploy.main(deploy.DeployConfig(eye=run, backend="fake", steps=100, pace=False))
+    follower = deploy.ChunkFollowerConfig(max_joint_speed=0.5)
+    cfg = deploy.DeployConfig(
+        eye=run, backend="fake", steps=100, pace=False, hand_delay=0.0, follower=follower
+    )
+    arms = []
+    real_fake_arm = deploy.FakeArm
+
+    def recording_arm(*args, **kwargs):
+        arms.append(real_fake_arm(*args, **kwargs))
+        return arms[-1]
+
+    monkeypatch.setattr(deploy, "FakeArm", recording_arm)
+    record = deploy.main(cfg)
+    gazes = record.gazes
     assert len(gazes) == 100
     assert len({(round(a, 3), round(e, 3)) for a, e in gazes}) > 5  # the eye moved
+    (arm,) = arms
+    assert record.chunks_sent == 100  # no pause: a chunk every step
+    assert arm.events.count("servo") > 10 and arm.events[-1] == "stop"
+    moved = np.abs(record.joints[-1] - record.joints[0]).max()
+    assert moved > 1e-4  # the hand's chunks moved the arm
+    assert arm.max_speed <= 0.5 + 1e-9  # ... never faster than the clamp
+    # The hand starts from the demos' mean state and stays in the demonstrated workspace.
+    spec = deploy.load_hand_spec(run)
+    lower = np.asarray(spec.codec.stats.absolute.min[:6]) - cfg.driver.workspace_margin
+    upper = np.asarray(spec.codec.stats.absolute.max[:6]) + cfg.driver.workspace_margin
+    positions = np.array(arm.positions)
+    assert (positions >= lower - 1e-9).all() and (positions <= upper + 1e-9).all()

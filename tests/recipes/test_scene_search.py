@@ -89,10 +89,12 @@ def test_smoke_policy_drives_the_real_robot_env_on_fakes(tmp_path):
     ss.main(dataclasses.replace(ss.PRESETS["smoke"], out=run, iterations=1))
     deploy = load("deploy")
     log = tmp_path / "gaze.csv"
-    gazes = deploy.main(
+    record = deploy.main(
         deploy.DeployConfig(eye=run, backend="fake", steps=100, pace=False, log=log)
     )
+    gazes = record.gazes
     assert len(gazes) == 100
+    assert record.chunks_sent == 0 and set(record.joints) == {None}  # an eye alone: no arm
     assert len({(round(a, 3), round(e, 3)) for a, e in gazes}) > 5  # the eye moved
     assert len(log.read_text().splitlines()) == 101
 
