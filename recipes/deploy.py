@@ -13,7 +13,8 @@ what the eye would see in a panorama, a fake arm and a fake Robotiq gripper serv
 hand's chunk (from the same observation) goes to the arm's servo loop (eyerl.deploy.HandDriver:
 decoded around the measured joints, clamped to the demonstrated workspace, ensembled and rate
 limited by eyerl.hardware.ChunkFollower at --servo-hz). Ctrl-C (or any error) stops every motor
-before exiting. Writes a CSV of the gaze and arm joints per step when --log is given.
+before exiting. Writes a CSV of the gaze and arm joints per step when --log is given;
+--view-port 8080 serves a live view (pyramid, gaze, joints) at http://127.0.0.1:8080.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import gc
 import sys
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -33,6 +34,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 import tyro
+from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from eyerl.data import default_panorama, load_panorama
@@ -56,6 +58,7 @@ from eyerl.hardware.camera import CameraStream, FakeCamera
 from eyerl.hardware.eye_controller import EyeControllerConfig
 from eyerl.models import make_eye_operator, make_hand_module
 from eyerl.train.loading import HAND_FILE, HandSpec, load_fort, load_hand_spec, run_dir_of
+from eyerl.viewer.live import LiveView
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,8 @@ class DeployConfig:
     """Chunk ensembling and joint speed / acceleration limits (its step_period and
     control_period are set from the hand's chunk period and --servo-hz)."""
     driver: HandDriverConfig = field(default_factory=HandDriverConfig)
+    view_port: int | None = None
+    """Serve a live browser view (pyramid, gaze, arm joints) on this port (127.0.0.1)."""
     log: Path | None = None
 
 
@@ -175,8 +180,13 @@ def hand_run(cfg: DeployConfig) -> Path | None:
     return cfg.eye if (run_dir_of(cfg.eye) / HAND_FILE).exists() else None
 
 
-def main(cfg: DeployConfig) -> DeployLog:
-    """Runs the loop; returns what it did (:class:`DeployLog`)."""
+StepHook = Callable[[TensorDictBase, int, np.ndarray | None], object]
+
+
+def main(cfg: DeployConfig, hook: StepHook | None = None) -> DeployLog:
+    """Runs the loop; returns what it did (:class:`DeployLog`). ``hook(observation, step,
+    arm_joints)`` is called after every step (e.g. a viewer; ``--view-port`` uses
+    :class:`eyerl.viewer.live.LiveView`); it must return quickly."""
     fort, run = load_fort(cfg.eye)
     hand_path = hand_run(cfg)
     same_model = hand_path is not None and run_dir_of(hand_path) == run_dir_of(cfg.eye)
@@ -203,6 +213,10 @@ def main(cfg: DeployConfig) -> DeployLog:
     spec = load_hand_spec(hand_path) if hand_path is not None else None
     log = DeployLog()
     with contextlib.ExitStack() as stack:
+        if hook is None and cfg.view_port is not None:
+            view = stack.enter_context(LiveView(cfg.view_port))
+            print(f"live view at http://127.0.0.1:{view.port}")
+            hook = view.update
         gimbal, camera = stack.enter_context(eye_hardware(cfg, pyramid.camera))
         servo, gripper = (
             stack.enter_context(arm_hardware(cfg, spec)) if spec is not None else (None, None)
@@ -232,6 +246,8 @@ def main(cfg: DeployConfig) -> DeployLog:
                     az, el = (float(x) for x in td["gaze_angles"][0])
                     log.gazes.append((az, el))
                     log.joints.append(servo.joints() if servo is not None else None)
+                    if hook is not None:
+                        hook(td, len(log.gazes) - 1, log.joints[-1])
             rate = cfg.steps / (time.monotonic() - start)
             arm_note = f", {driver.chunks_sent} hand chunks to the arm" if driver else ", no arm"
             print(

@@ -13,6 +13,7 @@ import sys
 import numpy as np
 import torch
 
+from eyerl.hardware.codec import CommandKind
 from tests.recipes.test_scene_search import RECIPES, fort_weights, load
 
 ROOT = RECIPES.parent
@@ -110,3 +111,26 @@ def test_bcrl_smoke_checkpoint_drives_eye_and_arm_on_fakes(tmp_path, monkeypatch
     upper = np.asarray(spec.codec.stats.absolute.max[:6]) + cfg.driver.workspace_margin
     positions = np.array(arm.positions)
     assert (positions >= lower - 1e-9).all() and (positions <= upper + 1e-9).all()
+    # Ctrl-C mid-run ends the loop with every motor stopped: the eye's two and the arm.
+    sims = []
+    on_can = deploy.SimulatedMotors.on_can
+
+    def recording_motors(*args, **kwargs):
+        sims.append(on_can(*args, **kwargs))
+        return sims[-1]
+
+    monkeypatch.setattr(deploy.SimulatedMotors, "on_can", staticmethod(recording_motors))
+    steps = []
+
+    def interrupt(td, step, joints):
+        steps.append((step, joints is not None, td["pyramid"].shape[1]))
+        if step == 19:
+            raise KeyboardInterrupt
+
+    record = deploy.main(cfg, hook=interrupt)
+    assert len(record.gazes) == 20 and steps[-1] == (19, True, 2)
+    assert arms[-1].events[-1] == "stop"
+    (sim,) = sims
+    for motor in (1, 2):
+        last_velocity = sim.received(motor, CommandKind.VELOCITY)[-1].time
+        assert sim.received(motor, CommandKind.STOP, since=last_velocity)
