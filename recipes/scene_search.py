@@ -128,8 +128,8 @@ def main(cfg: SearchConfig) -> Path:
     fort = dataclasses.replace(MODELS[cfg.model], n_actions=_n_actions(cfg)).setup().to(cfg.device)
     env = make_env(cfg, fort)
     eye = make_eye_operator(fort, precomputed_features=True)  # the env's feature cache feeds it
-    actor, critic = eye.get_policy_operator(), eye.get_value_operator()
-    learner = PPOLearner(actor, critic, cfg.ppo, total_iterations=cfg.iterations)
+    actor = eye.get_policy_operator()
+    learner = PPOLearner.shared(eye, cfg.ppo, total_iterations=cfg.iterations)  # one trunk pass
     frames = cfg.batch_size * cfg.episode_steps  # whole, aligned episodes per batch
     collector = Collector(
         env, actor, frames_per_batch=frames, total_frames=-1, reset_at_each_iter=True

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
+from torchrl.modules import ActorValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -72,6 +73,10 @@ class PPOLearner:
         total_iterations: length of the cosine schedule, in ``update`` calls.
         reduce_gradients: called with the parameters after each backward, before clipping
             (multi-process training averages their gradients across ranks here).
+        trunk: a module shared by actor and critic, run once per minibatch (with grad) before
+            the loss; ``actor`` and ``critic`` are then the heads reading its output. Without
+            it, an actor and critic that share a trunk each run it, doubling the cost of the
+            update. :meth:`shared` builds this from an ``ActorValueOperator``.
     """
 
     def __init__(
@@ -81,8 +86,12 @@ class PPOLearner:
         config: PPOConfig,
         total_iterations: int,
         reduce_gradients: Callable[[Sequence[torch.nn.Parameter]], None] | None = None,
+        *,
+        trunk: TensorDictModule | None = None,
     ):
         self.config = cfg = config
+        self.trunk = trunk
+        value_network = critic if trunk is None else TensorDictSequential(trunk, critic)
         self.loss = ClipPPOLoss(
             actor,
             critic,
@@ -94,8 +103,12 @@ class PPOLearner:
         if cfg.loss_mask_key is not None:
             self.loss.loss_mask_key = cfg.loss_mask_key
         # One critic call over [B, T + 1] (no vmap: it does not mix with FlexAttention).
-        self.advantage = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, shifted=True)
+        self.advantage = GAE(
+            gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=value_network, shifted=True
+        )
         params = [p for p in self.loss.parameters() if p.requires_grad]
+        if trunk is not None:
+            params += [p for p in trunk.parameters() if p.requires_grad]
         self.optimizer = torch.optim.AdamW(
             params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay
         )
@@ -104,6 +117,20 @@ class PPOLearner:
         )
         self._params = params
         self._reduce_gradients = reduce_gradients
+
+    @classmethod
+    def shared(
+        cls,
+        operator: ActorValueOperator,
+        config: PPOConfig,
+        total_iterations: int,
+        reduce_gradients: Callable[[Sequence[torch.nn.Parameter]], None] | None = None,
+    ) -> PPOLearner:
+        """A learner that runs ``operator``'s common trunk once per minibatch for both heads."""
+        return cls(
+            operator.get_policy_head(), operator.get_value_head(), config, total_iterations,
+            reduce_gradients, trunk=operator.module[0],
+        )  # fmt: skip
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """PPO on a [B, T] batch of whole episodes; returns mean losses and diagnostics."""
@@ -125,6 +152,8 @@ class PPOLearner:
         steps = 0
         for _ in range(cfg.epochs):
             for minibatch in buffer:
+                if self.trunk is not None:
+                    minibatch = self.trunk(minibatch)
                 losses = self.loss(minibatch)
                 total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
                 self.optimizer.zero_grad(set_to_none=True)

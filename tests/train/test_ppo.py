@@ -6,7 +6,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
-from torchrl.modules import ProbabilisticActor, ValueOperator
+from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
 
 from eyerl.envs import make_search_env
 from eyerl.render import FovealPyramid
@@ -113,3 +113,46 @@ def test_resume_is_exact(panoramas_dir, tmp_path):
     train(collector, learner, 2)
     assert torch.equal(params(actor, critic), straight)
     collector.shutdown()
+
+
+def test_a_shared_trunk_runs_once_and_learns_exactly_as_running_it_twice(panoramas_dir):
+    # PPOLearner.shared runs an ActorValueOperator's trunk once per minibatch; the update must
+    # equal the plain learner's, whose actor and critic each run the trunk.
+    keys = ["pyramid", "target_view", "gaze"]
+    calls = [0]
+
+    class Counting(Features):
+        def forward(self, *args):
+            calls[0] += 1
+            return super().forward(*args)
+
+    def operator(seed):
+        torch.manual_seed(seed)
+        trunk = TensorDictModule(Counting(16), in_keys=keys, out_keys=["hidden"])
+        logits = TensorDictModule(nn.Linear(16, 9), in_keys=["hidden"], out_keys=["logits"])
+        actor = ProbabilisticActor(
+            logits, in_keys=["logits"], distribution_class=torch.distributions.Categorical,
+            return_log_prob=True,
+        )  # fmt: skip
+        return ActorValueOperator(trunk, actor, ValueOperator(nn.Linear(16, 1), ["hidden"]))
+
+    env, *_ = build(panoramas_dir)
+    torch.manual_seed(1)
+    with torch.no_grad():
+        batch = env.rollout(STEPS, operator(0).get_policy_operator(), break_when_any_done=False)
+    config = PPOConfig(epochs=2, minibatch_episodes=1, lr=1e-2)
+    params, counts = [], []
+    for shared in (False, True):
+        op = operator(0)
+        if shared:
+            learner = PPOLearner.shared(op, config, total_iterations=4)
+        else:
+            learner = PPOLearner(op.get_policy_operator(), op.get_value_operator(), config, 4)
+        calls[0] = 0
+        torch.manual_seed(2)
+        learner.update(batch.clone())
+        counts.append(calls[0])
+        params.append(torch.cat([p.detach().flatten() for p in op.parameters()]))
+    assert counts[1] < counts[0]  # one trunk pass per minibatch instead of two
+    assert not torch.equal(params[1], torch.cat([p.flatten() for p in operator(0).parameters()]))
+    torch.testing.assert_close(params[1], params[0], rtol=0, atol=1e-6)
