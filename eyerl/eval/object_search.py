@@ -11,6 +11,13 @@ looking at it, not merely seeing it somewhere in its wide view.
 Metrics: success (found within the budget), mean steps to find (over the trials that found
 it), and the same in seconds at the eye's control period ``step_seconds``. A random walk
 (uniform actions) is the baseline. Angles are radians inside, degrees in the protocol.
+
+Reach: the object starts 135-225 degrees away, and the paper's action set turns the eye 10
+degrees a step, so a 20-step budget leaves no time to explore. Even a searcher that turns
+straight towards the object from the first step needs 14-23 steps. One that cannot see the
+object, and so picks a side at random, succeeds in about 60% of trials at most. Success near 1
+needs a policy that knows the side from the scene (the oracle in the tests reads the target
+direction: 1.0 in 15 mean steps), larger steps (the release action set), or a larger budget.
 """
 
 from __future__ import annotations

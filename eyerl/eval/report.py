@@ -51,13 +51,27 @@ def aggregate_seeds(runs: Sequence[Mapping[str, float]]) -> dict[str, float]:
     return row
 
 
+def _nan_to_none(obj):
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    if isinstance(obj, Mapping):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_nan_to_none(v) for v in obj]
+    return obj
+
+
 def write_results(
     out_dir: str | Path, results: Mapping[str, Mapping[str, float]], extra: Mapping | None = None
 ) -> Path:
-    """DIR/results.json (the methods' metrics, plus ``extra`` under "meta") and DIR/results.md."""
+    """DIR/results.json (the methods' metrics, plus ``extra`` under "meta") and DIR/results.md.
+
+    An undefined metric (NaN, e.g. the mean steps to find when nothing was found) is written as
+    JSON ``null``, so the file stays standard JSON."""
     out = Path(out_dir)
     payload = {**{k: dict(v) for k, v in results.items()}, "meta": dict(extra or {})}
-    write_bytes(out / "results.json", json.dumps(payload, indent=2, allow_nan=True).encode())
+    text = json.dumps(_nan_to_none(payload), indent=2, allow_nan=False)
+    write_bytes(out / "results.json", text.encode())
     write_bytes(out / "results.md", markdown_table(results).encode())
     return out / "results.json"
 

@@ -89,12 +89,20 @@ def test_evaluate_object_search_on_the_avp_smoke_checkpoint(tmp_path: Path) -> N
     out = tmp_path / "eval"
     args = ["object-search", "--checkpoint", str(run), "--out", str(out), "--seeds", "2"]
     assert ev.main([*args, "--trials", "2", "--budget", "6", "--panorama-width", "256"]) == 0
-    results = json.loads((out / "results.json").read_text())
+
+    def no_nan(name):
+        raise AssertionError(f"results.json is not standard JSON: {name}")
+
+    results = json.loads((out / "results.json").read_text(), parse_constant=no_nan)
     for method in ("policy", "random_walk"):
         row = results[method]
         assert 0.0 <= row["success"] <= 1.0
-        for key in ("mean_steps", "mean_seconds", "success_std"):
-            assert isinstance(row[key], float)
+        assert isinstance(row["success_std"], float)
+        for key in ("mean_steps", "mean_seconds"):  # null when nothing was found
+            if row["success"] == 0:
+                assert row[key] is None
+            else:
+                assert isinstance(row[key], float)
     assert results["meta"]["protocol"]["budget"] == 6
     for name in ("results.md", "success_by_step.png", "gaze_path.png"):
         assert (out / name).stat().st_size > 0
