@@ -106,9 +106,10 @@ class PPOLearner:
         self.advantage = GAE(
             gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=value_network, shifted=True
         )
-        params = [p for p in self.loss.parameters() if p.requires_grad]
-        if trunk is not None:
-            params += [p for p in trunk.parameters() if p.requires_grad]
+        modules = [self.loss] if trunk is None else [self.loss, trunk]
+        # Each parameter once: heads may live inside the trunk's model (FoRT holds its heads).
+        unique = {id(p): p for m in modules for p in m.parameters() if p.requires_grad}
+        params = list(unique.values())
         self.optimizer = torch.optim.AdamW(
             params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay
         )

@@ -9,6 +9,7 @@ from torchrl.collectors import Collector
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
 
 from eyerl.envs import make_search_env
+from eyerl.models import PRESETS, make_eye_operator
 from eyerl.render import FovealPyramid
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
 from eyerl.train.checkpoint import restore, rotation
@@ -154,5 +155,11 @@ def test_a_shared_trunk_runs_once_and_learns_exactly_as_running_it_twice(panoram
         counts.append(calls[0])
         params.append(torch.cat([p.detach().flatten() for p in op.parameters()]))
     assert counts[1] < counts[0]  # one trunk pass per minibatch instead of two
+    # Heads that live inside the trunk's model (as FoRT's do) are optimised once, not twice.
+    fort = PRESETS["tiny"].setup()
+    learner = PPOLearner.shared(make_eye_operator(fort), config, total_iterations=4)
+    ids = [id(p) for group in learner.optimizer.param_groups for p in group["params"]]
+    assert len(ids) == len(set(ids))
+    assert id(fort.eye_logits.weight) in ids
     assert not torch.equal(params[1], torch.cat([p.flatten() for p in operator(0).parameters()]))
     torch.testing.assert_close(params[1], params[0], rtol=0, atol=1e-6)
