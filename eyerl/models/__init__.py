@@ -30,7 +30,7 @@ from eyerl.models.backbones import (
     token_positions,
 )
 from eyerl.models.fort import FoRT, FoRTConfig, StepState, Stream, StreamConfig
-from eyerl.models.policy import FoRTTrunk, JointStats, make_eye_operator, make_hand_module
+from eyerl.models.policy import FoRTTrunk, make_eye_operator, make_hand_module
 from eyerl.models.presets import PRESETS, parameter_counts
 from eyerl.models.rope import RoPEConfig, apply_rope, rope_angles, rope_tables
 from eyerl.models.tokens import Tokenisers
@@ -48,7 +48,6 @@ __all__ = [
     "FoRTConfig",
     "FoRTTrunk",
     "FrozenBackbone",
-    "JointStats",
     "RoPEConfig",
     "StepState",
     "Stream",

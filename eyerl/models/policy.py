@@ -17,14 +17,9 @@ later on: sample whole, aligned episodes (frames_per_batch = B x episode length)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
-
 import torch
-from jaxtyping import Float
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
-from torch import Tensor
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
 
 from eyerl.models.fort import FoRT, StepState
@@ -106,48 +101,3 @@ def make_eye_operator(
 def make_hand_module(fort: FoRT) -> FoRTTrunk:
     """The hand: observations -> "hand_chunk" (..., K, J), normalised joints in [-1, 1]."""
     return FoRTTrunk(fort, ("hand",))
-
-
-@dataclass(frozen=True)
-class JointStats:
-    """Per-joint normalisation of hand actions, from the dataset: joints = offset + scale * x.
-
-    Args:
-        offset, scale: (J,) values (radians for arm joints; the gripper's own unit), one per
-            joint; scale > 0. For relative chunks they describe the offsets from the current joints.
-        mode: "absolute" (chunks are joint targets) or "relative" (chunks are offsets from the
-            joints at the current step).
-    """
-
-    offset: tuple[float, ...]
-    scale: tuple[float, ...]
-    mode: Literal["absolute", "relative"] = "absolute"
-
-    def __post_init__(self) -> None:
-        if len(self.offset) != len(self.scale) or any(s <= 0 for s in self.scale):
-            raise ValueError(f"JointStats: need equal-length offset and positive scale, got {self}")
-
-    def denormalise(
-        self, chunk: Float[Tensor, "*B K J"], current: Float[Tensor, "*B J"] | None = None
-    ) -> Float[Tensor, "*B K J"]:
-        """Chunk in [-1, 1] -> joint targets. Relative mode needs ``current`` (de-normalised) joints."""
-        off = torch.tensor(self.offset, dtype=chunk.dtype, device=chunk.device)
-        scale = torch.tensor(self.scale, dtype=chunk.dtype, device=chunk.device)
-        joints = off + scale * chunk
-        if self.mode == "relative":
-            if current is None:
-                raise ValueError("JointStats.denormalise: relative chunks need the current joints")
-            joints = joints + current[..., None, :]
-        return joints
-
-    def normalise(
-        self, joints: Float[Tensor, "*B K J"], current: Float[Tensor, "*B J"] | None = None
-    ) -> Float[Tensor, "*B K J"]:
-        """Inverse of :meth:`denormalise` (targets for behaviour cloning)."""
-        off = torch.tensor(self.offset, dtype=joints.dtype, device=joints.device)
-        scale = torch.tensor(self.scale, dtype=joints.dtype, device=joints.device)
-        if self.mode == "relative":
-            if current is None:
-                raise ValueError("JointStats.normalise: relative chunks need the current joints")
-            joints = joints - current[..., None, :]
-        return (joints - off) / scale

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from eyerl.models import PRESETS, FoRT, JointStats, parameter_counts
+from eyerl.models import PRESETS, FoRT, parameter_counts
 
 from .conftest import random_obs
 
@@ -178,21 +178,6 @@ def test_presets_and_parameter_counts():
     assert (
         counts["tiny"]["trainable"] < counts["cpu-demo"]["trainable"] < counts["paper"]["trainable"]
     )
-
-
-@pytest.mark.parametrize("mode", ["absolute", "relative"])
-def test_joint_stats_round_trip(mode):
-    stats = JointStats(offset=(0.1,) * 7, scale=(2.0,) * 6 + (0.5,), mode=mode)
-    chunk = torch.rand(2, 5, 7) * 2 - 1
-    current = torch.randn(2, 7) if mode == "relative" else None
-    joints = stats.denormalise(chunk, current)
-    torch.testing.assert_close(stats.normalise(joints, current), chunk)
-    if mode == "relative":
-        torch.testing.assert_close(
-            joints[:, 0] - current, 0.1 + torch.tensor([2.0] * 6 + [0.5]) * chunk[:, 0]
-        )
-        with pytest.raises(ValueError, match="current joints"):
-            stats.denormalise(chunk)
 
 
 @pytest.mark.parametrize("name", list(PRESETS))
