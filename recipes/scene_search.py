@@ -81,6 +81,9 @@ class SearchConfig:
     """Continue from the run directory's latest checkpoint."""
     seed: int = 0
     device: str = "cpu"
+    threads: int = 0
+    """Torch CPU threads (0: torch's default). On a CPU shared with other jobs, 1 avoids OpenMP
+    oversubscription, which slows this small model several-fold."""
     logger: LoggerKind = "csv"
     """CSV by default; "tensorboard" and "wandb" need the logging extra (pip install 'eyerl[logging]')."""
     video: bool = True
@@ -118,6 +121,8 @@ def make_env(cfg: SearchConfig, fort):
 
 
 def main(cfg: SearchConfig) -> Path:
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     cfg.out.mkdir(parents=True, exist_ok=True)
     (cfg.out / "config.json").write_text(
