@@ -94,16 +94,35 @@ class BCRLConfig:
     init: Path | None = None
     """An AVP run directory or checkpoint to start from (same model preset)."""
     playback: PlaybackConfig = PlaybackConfig(
-        speedup=1.0, frames="distinct", parameterization="relative"
+        speedup=1.0, frames="distinct", parameterization="absolute"
     )
     """Demo playback (cpu-demo: 15 fps demos at 1x, a 15 Hz env as the paper's 30 fps at 2x;
-    relative chunks, which hold still exactly while the arm hovers)."""
+    absolute chunks: the hover pose depends on where the target is at every step, so with the
+    hand's proprio dropout every step with the target in view teaches the hand to read it, not
+    only the few steps after a jump, as with relative chunks, which are zero while it hovers)."""
     batch_size: int = 16
     """Environments per process."""
-    iterations: int = 60
+    iterations: int = 120
+    eye_warmup: int = 0
+    """Iterations before the eye's first PPO update (0: from the start, as the paper, whose eye
+    starts from an AVP search policy). A warm-up collects with the near-uniform initial eye
+    while the hand learns to read the target. On cpu-demo (one seed) 20 warm-up iterations did
+    worse than none (the eye looked away after it: in view 0.02-0.18 vs 0.42-0.53 by iteration
+    60), so the default is 0."""
     action_set: Literal["paper", "release"] = "paper"
-    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(entropy_coeff=0.01, lr=5e-4, epochs=3))
-    bc: BCConfig = BCConfig(minibatch_episodes=2)
+    ppo: PPOConfig = field(
+        default_factory=lambda: PPOConfig(
+            entropy_coeff=0.01, lr=5e-4, epochs=10, minibatch_episodes=2, gamma=0.9
+        )
+    )
+    """cpu-demo: the paper's entropy and lr; 10 epochs of 2-episode minibatches (the flat eye is
+    cheap to update); gamma 0.9, as looking at the target pays within about a second (the
+    hand's next chunks), and a shorter horizon cuts the variance the demo's phase adds."""
+    bc: BCConfig = BCConfig(epochs=2, minibatch_episodes=2, replay_batches=8)
+    """cpu-demo: the hand also trains on the last 8 batches: while the eye still wanders, the
+    few steps with the target in view are too few for the hand to learn to read it from one
+    batch, and a hand that never sees the target does worse when it appears, which teaches
+    the eye to look away."""
     baselines: tuple[Baseline, ...] = ()
     """Baselines trained after the policy, each into RUN_DIR/<name>."""
     checkpoint_every: int = 5
@@ -212,11 +231,11 @@ def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
         action_set=cfg.action_set, seed=cfg.seed + ctx.rank, device=cfg.device,
     )  # fmt: skip
     eye = make_eye_operator(fort, precomputed_features=True)
-    actor, critic = eye.get_policy_operator(), eye.get_value_operator()
+    actor = eye.get_policy_operator()
     eye_learner, policy = None, actor
-    if cfg.eye == "policy":
-        eye_learner = PPOLearner(
-            actor, critic, cfg.ppo, cfg.iterations, reduce_gradients=ctx.reduce_gradients
+    if cfg.eye == "policy":  # one trunk pass per minibatch feeds the actor and critic heads
+        eye_learner = PPOLearner.shared(
+            eye, cfg.ppo, cfg.iterations, reduce_gradients=ctx.reduce_gradients
         )
     elif cfg.eye == "random":
         policy = RandomPolicy(env.action_spec)
@@ -270,7 +289,7 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
         t0 = time.perf_counter()
         batch = next(batches)
         metrics = rollout_metrics(batch, fort.config.pyramid)
-        if eye_learner is not None:
+        if eye_learner is not None and it >= cfg.eye_warmup:
             metrics.update(eye_learner.update(batch))
         metrics.update(hand_learner.update(batch))
         del batch

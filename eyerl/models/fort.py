@@ -7,6 +7,11 @@ tokens ``[gaze, proprio, target, queries...]`` that read those image tokens (see
 eye actions and a value; the hand has K queries sharing one embedding, placed at the future
 times t .. t+K-1 -> a (K, J) chunk in [-1, 1].
 
+Optionally (``StreamConfig.readout``, off in the paper's presets) a stream also reads the step's
+raw backbone tokens through a flat MLP (:mod:`eyerl.models.readout`): as one more non-image
+token ("token"), or in place of its transformer ("head": the eye's hidden state, or the hand's
+chunk through ``Linear(D, K * J)``).
+
 Two modes, one set of weights:
 
 - :meth:`FoRT.sequence`: a (B, T) batch of whole or partial episodes (training); a window never
@@ -31,6 +36,7 @@ from torch import Tensor, nn
 
 from eyerl.models.attention import Backend, FlexMasks, FoRTBlock, window_valid
 from eyerl.models.backbones import BackboneConfig, token_positions
+from eyerl.models.readout import FlatReadout, FlatReadoutConfig
 from eyerl.models.rope import RoPEConfig, rope_tables
 from eyerl.models.tokens import Tokenisers
 from eyerl.render import PYRAMID_PRESETS, FovealPyramid
@@ -47,11 +53,17 @@ class StreamConfig:
     depth: transformer blocks.
     window: steps of non-image history each step attends to, the current one included.
     proprio_dropout: probability of dropping the proprio token per step in training.
+    readout: an optional flat readout of the step's image features
+        (:class:`eyerl.models.readout.FlatReadoutConfig`; None in the paper's model): mode
+        "head" makes its (D,) output the stream's output (eye: the hidden state the logits and
+        value read; hand: a ``Linear(D, K * J)`` + tanh gives the (K, J) chunk), skipping the
+        transformer blocks; mode "token" adds it as one more non-image token per step.
     """
 
     depth: int = 3
     window: int = 10
     proprio_dropout: float = 0.0
+    readout: FlatReadoutConfig | None = None
 
     def __post_init__(self) -> None:
         if self.depth < 1 or self.window < 1 or not 0 <= self.proprio_dropout < 1:
@@ -106,11 +118,13 @@ class FoRTConfig:
 
 
 class Stream(nn.Module):
-    """One transformer over M = 3 + Q non-image tokens per step, reading the step's image tokens.
+    """One transformer over M = n_base + Q non-image tokens per step, reading the step's image
+    tokens; n_base = 3 (gaze, proprio, target), plus 1 with a "token" readout.
 
     Args:
         image_pos, centre_pos: (N, 2) image-token and (2,) image-centre positions, in RoPE units.
         query_times: time offset (steps) of each of the Q queries.
+        channels, tokens: backbone channels C and tokens per level G2 (for a readout).
     """
 
     def __init__(
@@ -120,9 +134,19 @@ class Stream(nn.Module):
         image_pos: Tensor,
         centre_pos: Tensor,
         query_times: list[int],
+        channels: int = 0,
+        tokens: int = 0,
     ):
         super().__init__()
         self.window, self.n_queries = stream.window, len(query_times)
+        ro = stream.readout
+        self.readout_mode = None if ro is None else ro.mode
+        self.readout = (
+            None
+            if ro is None
+            else FlatReadout(ro, channels, tokens, cfg.pyramid.levels, cfg.width, len(BASE_TOKENS))
+        )
+        self.n_base = len(BASE_TOKENS) + (self.readout_mode == "token")
         self.blocks = nn.ModuleList(
             FoRTBlock(cfg.width, cfg.heads, cfg.mlp_ratio) for _ in range(stream.depth)
         )
@@ -130,7 +154,7 @@ class Stream(nn.Module):
         self.norm = nn.LayerNorm(cfg.width)
         self.backend: Backend = cfg.attention
         self.flex_masks = FlexMasks()
-        times = torch.tensor([0] * len(BASE_TOKENS) + query_times, dtype=torch.float64)
+        times = torch.tensor([0] * self.n_base + query_times, dtype=torch.float64)
         slots = torch.arange(stream.window, dtype=torch.float64) - (stream.window - 1)
         win_t = (slots[:, None] + times[None]).reshape(-1, 1)
         pos = {
@@ -147,9 +171,22 @@ class Stream(nn.Module):
 
     @property
     def n_tokens(self) -> int:
-        return len(BASE_TOKENS) + self.n_queries
+        return self.n_base + self.n_queries
 
-    def inputs(self, base: Float[Tensor, "*B 3 D"]) -> Float[Tensor, "*B M D"]:
+    @property
+    def skips_blocks(self) -> bool:
+        """True with a "head" readout: the stream's output is the readout's, no attention."""
+        return self.readout_mode == "head"
+
+    def read(
+        self, features: Float[Tensor, "n L G2 C"], base: Float[Tensor, "*B 3 D"]
+    ) -> Float[Tensor, "*B D"]:
+        """The readout's (D,) vector per step; n = prod(*B) steps, in ``base``'s order."""
+        assert self.readout is not None
+        lead = base.shape[:-2]
+        return self.readout(features, base.reshape(-1, *base.shape[-2:])).view(*lead, -1)
+
+    def inputs(self, base: Float[Tensor, "*B n_base D"]) -> Float[Tensor, "*B M D"]:
         q = self.query.expand(*base.shape[:-2], self.n_queries, -1)
         return torch.cat((base, q), -2)
 
@@ -227,11 +264,16 @@ class FoRT(nn.Module):
             self.backbone.channels, cfg.width, cfg.pyramid.levels, cfg.joints,
             positions=g * g if cfg.image_positions else 0,
         )  # fmt: skip
-        self.eye = Stream(cfg, cfg.eye, image_pos, centre, [0])
-        self.hand = Stream(cfg, cfg.hand, image_pos, centre, list(range(cfg.chunk)))
+        c = self.backbone.channels
+        self.eye = Stream(cfg, cfg.eye, image_pos, centre, [0], c, g * g)
+        self.hand = Stream(cfg, cfg.hand, image_pos, centre, list(range(cfg.chunk)), c, g * g)
         self.eye_logits = nn.Linear(cfg.width, cfg.n_actions)
         self.eye_value = nn.Linear(cfg.width, 1)
         self.hand_head = nn.Linear(cfg.width, cfg.joints)
+        #: With a "head" readout the hand's whole chunk comes from its (D,) readout vector.
+        self.hand_chunk_head = (
+            nn.Linear(cfg.width, cfg.chunk * cfg.joints) if self.hand.skips_blocks else None
+        )
         nn.init.normal_(self.eye_logits.weight, std=0.01)
         nn.init.zeros_(self.eye_logits.bias)
         #: Replaceable feature hook: (n, L, 3, R, R) pyramids -> (n, L, G*G, C) backbone tokens.
@@ -250,7 +292,8 @@ class FoRT(nn.Module):
     def target_pooled(self, views: Float[Tensor, "n 3 R R"]) -> Float[Tensor, "n C"]:
         return self.backbone(views).mean(1)
 
-    def _images(self, obs: TensorDictBase, n: int) -> Tensor:
+    def _features(self, obs: TensorDictBase, n: int) -> Float[Tensor, "n L G2 C"]:
+        """The backbone tokens of the n steps in ``obs`` (precomputed, or from the pyramid)."""
         if "pyramid_features" in obs.keys():
             feats = obs.get("pyramid_features")
             feats = feats.reshape(n, *feats.shape[-3:])
@@ -264,7 +307,7 @@ class FoRT(nn.Module):
                     f"needs {expected} (set FoRTConfig.pyramid to the env's pyramid)"
                 )
             feats = self.pyramid_features(pyramid.reshape(n, *expected))
-        return self.tokens.image(feats)
+        return feats
 
     def _base(self, obs: TensorDictBase, stream: StreamConfig, target: Tensor | None) -> Tensor:
         gaze = self.tokens.gaze_token(obs.get("gaze"))
@@ -272,10 +315,38 @@ class FoRT(nn.Module):
         return torch.stack((gaze, proprio, self.tokens.target_token(target, gaze)), -2)
 
     def _heads(self, name: str, h: Tensor) -> dict[str, Tensor]:
+        """Stream outputs -> heads; ``h`` (..., M, D) token outputs, or (..., D) from a "head"
+        readout."""
+        stream: Stream = getattr(self, name)
         if name == "eye":
-            x = h[..., -1, :]
+            x = h if stream.skips_blocks else h[..., -1, :]
             return {"eye_hidden": x, "logits": self.eye_logits(x), "state_value": self.eye_value(x)}
-        return {"hand_chunk": torch.tanh(self.hand_head(h[..., len(BASE_TOKENS) :, :]))}
+        if self.hand_chunk_head is not None:
+            chunk = self.hand_chunk_head(h).unflatten(-1, (self.config.chunk, self.config.joints))
+        else:
+            chunk = self.hand_head(h[..., stream.n_base :, :])
+        return {"hand_chunk": torch.tanh(chunk)}
+
+    def _stream_base(
+        self,
+        name: str,
+        obs: TensorDictBase,
+        target: Tensor | None,
+        feats: Tensor,
+    ) -> Tensor:
+        """The stream's non-image tokens (..., n_base, D); with a "head" readout, its output
+        (..., D) instead (normalised by the stream's final LayerNorm)."""
+        stream: Stream = getattr(self, name)
+        base = self._base(obs, getattr(self.config, name), target)
+        if stream.readout_mode is None:
+            return base
+        r = stream.read(feats, base)
+        if stream.skips_blocks:
+            return stream.norm(r)
+        return torch.cat((base, r.unsqueeze(-2)), -2)
+
+    def _needs_images(self, streams: tuple[str, ...]) -> bool:
+        return any(not getattr(self, name).skips_blocks for name in streams)
 
     # -- the two modes ------------------------------------------------------------------------
 
@@ -285,20 +356,25 @@ class FoRT(nn.Module):
         """(B, T) observations -> "eye_hidden" (B,T,D), "logits" (B,T,n), "state_value" (B,T,1)
         and/or "hand_chunk" (B,T,K,J)."""
         b, t = obs.get("gaze").shape[:2]
-        images = self._images(obs, b * t)
+        feats = self._features(obs, b * t)
+        images = self.tokens.image(feats) if self._needs_images(streams) else None
         is_init = (
             obs.get("is_init").reshape(b, t)
             if "is_init" in obs.keys()
             else torch.zeros(b, t, dtype=torch.bool)
         )
-        is_init = is_init.to(images.device)
+        is_init = is_init.to(feats.device)
         target = self._sequence_target(obs, is_init)
         out: dict[str, Tensor] = {}
         for name in streams:
             stream: Stream = getattr(self, name)
-            x = stream.inputs(self._base(obs, getattr(self.config, name), target))
+            base = self._stream_base(name, obs, target, feats)
+            if stream.skips_blocks:
+                out.update(self._heads(name, base))
+                continue
+            assert images is not None
             valid = window_valid(is_init, stream.window).reshape(b * t, stream.window)
-            out.update(self._heads(name, stream.sequence(x, images, valid)))
+            out.update(self._heads(name, stream.sequence(stream.inputs(base), images, valid)))
         return out
 
     def _sequence_target(self, obs: TensorDictBase, is_init: Tensor) -> Tensor | None:
@@ -341,11 +417,17 @@ class FoRT(nn.Module):
             init = obs.get("is_init").reshape(b).to(dev)
         keep = ~init
         target = self._step_target(obs, state, init)
-        images = self._images(obs, b)
+        feats = self._features(obs, b)
+        images = self.tokens.image(feats) if self._needs_images(streams) else None
         out: dict[str, Tensor] = {}
         for name in streams:
             stream: Stream = getattr(self, name)
-            x = stream.inputs(self._base(obs, getattr(self.config, name), target))
+            base = self._stream_base(name, obs, target, feats)
+            if stream.skips_blocks:  # memoryless: no history to keep
+                out.update(self._heads(name, base))
+                continue
+            assert images is not None
+            x = stream.inputs(base)
             history = [torch.where(keep[:, None, None, None], h, 0.0) for h in state.history[name]]
             valid = torch.cat((state.valid[name] & keep[:, None], keep.new_ones(b, 1)), 1)
             h, state.history[name] = stream.step(x, images, history, valid)
@@ -380,5 +462,6 @@ class FoRT(nn.Module):
         return list(self.tokens.parameters())
 
     def hand_parameters(self) -> list[nn.Parameter]:
-        """Trainable parameters only the hand uses (its stream and head)."""
-        return [*self.hand.parameters(), *self.hand_head.parameters()]
+        """Trainable parameters only the hand uses (its stream, readout and heads)."""
+        heads = [self.hand_head, *([self.hand_chunk_head] if self.hand_chunk_head else [])]
+        return [*self.hand.parameters(), *(p for h in heads for p in h.parameters())]

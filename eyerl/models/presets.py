@@ -8,9 +8,15 @@
   over the released code's 3 crops (320 to 1920 px) resized to 112, width 128, 2 blocks each:
   an eye + hand step fits the 30 Hz budget on two CPU cores (benchmarks/policy.py);
 - "cpu-bcrl": the BC-RL loop on two CPU cores: EfficientNet-Lite0 over the released 3 crops
-  resized to 64 (4 x 4 tokens a level) with learned token-position embeddings (a one-block hand
-  reads *where* the target is from them: with RoPE alone it memorised placements), width 64,
-  one block each, 15-step chunks (1 s at 15 Hz);
+  resized to 64 (4 x 4 tokens a level), width 64, 15-step chunks (1 s at 15 Hz). Both streams
+  read the step's features through a flat "head" readout (:mod:`eyerl.models.readout`: every
+  token standardised, projected to 8 numbers and flattened, then an MLP), not through
+  attention: a one-block attention hand never learned *where* the target is from the tokens
+  (its error after a target jump stayed at the blind level), the readout does. So this
+  preset's eye is memoryless (the step's view, gaze and proprio) and its transformer blocks,
+  kept for the attention variant, go unused. The hand drops its proprio token half the time
+  in training (paper 0.1): without it the hand must read the target to place its absolute
+  chunks, so it learns to look from every step with the target in view;
   "cpu-bcrl-no-fovea" is its non-foveal ablation (one full-frame level at 112: 49 tokens);
 - "tiny": a random tiny ViT over 2 x 32 crops, width 32: for tests.
 """
@@ -21,6 +27,7 @@ import dataclasses
 
 from eyerl.models.backbones import BackboneConfig
 from eyerl.models.fort import FoRT, FoRTConfig, StreamConfig
+from eyerl.models.readout import FlatReadoutConfig
 from eyerl.models.rope import RoPEConfig
 from eyerl.render import PYRAMID_PRESETS, FovealPyramid
 
@@ -32,8 +39,10 @@ _CPU_BCRL = dataclasses.replace(
     width=64,
     heads=4,
     rope=RoPEConfig(axes=(4, 6, 6)),
-    eye=StreamConfig(depth=1, window=10),
-    hand=StreamConfig(depth=1, window=1, proprio_dropout=0.1),
+    eye=StreamConfig(depth=1, window=10, readout=FlatReadoutConfig(mode="head")),
+    hand=StreamConfig(
+        depth=1, window=1, proprio_dropout=0.5, readout=FlatReadoutConfig(mode="head")
+    ),
     chunk=15,
     image_positions=True,
 )

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Literal
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -144,6 +144,10 @@ class BCConfig:
         epochs: passes over each collected batch.
         minibatch_episodes: whole episodes per minibatch.
         max_grad_norm: gradient-norm clip.
+        replay_batches: also train on the last this many collected batches (0, the paper: on
+            the current rollouts only). Each update then passes ``epochs`` times over the
+            current batch and the kept ones together, so steps the eye took with the target in
+            view keep teaching the hand after the eye's behaviour moves on.
     """
 
     lr: float = 1e-3
@@ -153,12 +157,15 @@ class BCConfig:
     epochs: int = 4
     minibatch_episodes: int = 4
     max_grad_norm: float = 1.0
+    replay_batches: int = 0
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.minibatch_episodes < 1 or not 0 < self.final_lr_ratio <= 1:
             raise ValueError(
                 f"BCConfig: need epochs, minibatch_episodes >= 1, final_lr_ratio in (0, 1]: {self}"
             )
+        if self.replay_batches < 0:
+            raise ValueError(f"BCConfig: replay_batches must be >= 0, got {self.replay_batches}")
 
 
 class HandLearner:
@@ -191,24 +198,32 @@ class HandLearner:
             eta_min=config.lr * config.final_lr_ratio,
         )
         self._reduce = reduce_gradients
+        #: The last ``config.replay_batches`` batches' BC inputs ([B, T] each, detached).
+        self.replay: list[TensorDictBase] = []
 
     def loss(self, td: TensorDictBase) -> tuple[Tensor, Tensor]:
         pred = self.hand(td.copy())["hand_chunk"]
         return bc_l1(pred, td["demo_chunk"], bc_mask(td))
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """``epochs`` passes of minibatches of whole episodes; mean loss and grad norm."""
+        """``epochs`` passes of minibatches of whole episodes (of ``batch`` and the kept
+        batches); mean loss and grad norm."""
         cfg = self.config
         if batch.ndim != 2:
             raise ValueError(f"HandLearner.update: expected [B, T], got {tuple(batch.batch_size)}")
-        n = batch.shape[0]
-        keys = [k for k in batch.keys() if k != "next"]
+        # The keys every batch has (the eye's learner may add some to later batches).
+        keys = [k for k in batch.keys() if k != "next" and all(k in r.keys() for r in self.replay)]
+        current = batch.select(*keys).detach()
+        data = torch.cat([current, *(r.select(*keys) for r in self.replay)])
+        if cfg.replay_batches > 0:
+            self.replay = [current.clone(), *self.replay][: cfg.replay_batches]
+        n = data.shape[0]
         buffer = ReplayBuffer(
             storage=LazyTensorStorage(n, ndim=1, device=batch.device or "cpu"),
             sampler=SamplerWithoutReplacement(drop_last=False),
             batch_size=min(cfg.minibatch_episodes, n),
         )
-        buffer.extend(batch.select(*keys))
+        buffer.extend(data)
         total, norm, steps = 0.0, 0.0, 0
         for _ in range(cfg.epochs):
             for minibatch in buffer:
@@ -229,11 +244,19 @@ class HandLearner:
         }
 
     def state_dict(self) -> dict:
-        return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
+        return {
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "replay": [td.to_dict() for td in self.replay],
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        self.replay = [
+            TensorDict.from_dict(d, auto_batch_size=True, batch_dims=2)
+            for d in state.get("replay", [])
+        ]
 
 
 class GazeHold(TensorDictModuleBase):

@@ -57,6 +57,40 @@ def test_smoke_resume_and_evaluate(tmp_path):
     assert (out / "results.md").exists() and (out / "results.png").exists()
 
 
+def test_eye_warmup_and_hand_replay_resume_exactly(tmp_path):
+    """The eye stays as initialised through its warm-up; with the hand's replay of past batches
+    (saved in the checkpoint) an interrupted run resumes to the same weights."""
+    from eyerl.train.bcrl import BCConfig
+    from eyerl.train.loading import load_fort
+
+    bt = load("bcrl_train")
+    smoke = dataclasses.replace(
+        bt.PRESETS["smoke"], iterations=4, checkpoint_every=2, eye_warmup=2, baselines=(),
+        bc=BCConfig(epochs=1, minibatch_episodes=1, replay_batches=2),
+    )  # fmt: skip
+    straight = tmp_path / "straight"
+    bt.main(dataclasses.replace(smoke, out=straight))
+    first, last = sorted((straight / "checkpoints").iterdir())
+    initial = bt.build_fort(smoke)
+
+    def eye(fort) -> torch.Tensor:
+        return torch.cat([p.detach().flatten() for p in fort.eye_parameters()])
+
+    def hand(fort) -> torch.Tensor:
+        return torch.cat([p.detach().flatten() for p in fort.hand_parameters()])
+
+    at_warmup_end, _ = load_fort(first)
+    assert torch.equal(eye(at_warmup_end), eye(initial))
+    assert not torch.equal(hand(at_warmup_end), hand(initial))
+    assert not torch.equal(eye(load_fort(last)[0]), eye(initial))  # PPO after the warm-up
+
+    resumed = tmp_path / "resumed"
+    shutil.copytree(straight, resumed)
+    shutil.rmtree(resumed / "checkpoints" / last.name)
+    bt.main(dataclasses.replace(smoke, out=resumed, resume=True))
+    assert torch.equal(fort_weights(straight), fort_weights(resumed))
+
+
 def test_torchrun_two_processes_gloo(tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}

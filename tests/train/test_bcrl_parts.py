@@ -66,6 +66,36 @@ def test_hand_learner_fits_a_batch():
     assert other.scheduler.last_epoch == learner.scheduler.last_epoch
 
 
+def test_hand_learner_replays_its_last_batches_and_resumes_them():
+    torch.manual_seed(0)
+    fort = PRESETS["tiny"].setup()
+    hand = make_hand_module(fort)
+    params = fort.hand_parameters() + fort.shared_parameters()
+    cfg = BCConfig(epochs=1, minibatch_episodes=1, replay_batches=2)
+    learner = HandLearner(hand, params, cfg, 10)
+    seen: list[int] = []
+    loss = learner.loss
+    learner.loss = lambda td: (seen.append(td.shape[0]), loss(td))[1]  # type: ignore[method-assign]
+    batches = [batch() for _ in range(4)]
+    for i, td in enumerate(batches):
+        td["proprio"] += i  # tell the batches apart
+        if i >= 2:  # keys the eye's learner adds to later batches are no obstacle
+            td["advantage"] = torch.zeros(*td.shape, 1)
+        seen.clear()
+        learner.update(td)
+        assert len(seen) == 2 * min(i + 1, 3)  # 2 episodes each: the new batch + up to 2 kept
+    kept = [float(td["proprio"].mean()) for td in learner.replay]
+    assert kept == [float(batches[3]["proprio"].mean()), float(batches[2]["proprio"].mean())]
+    other = HandLearner(hand, params, cfg, 10)
+    other.load_state_dict(learner.state_dict())
+    assert len(other.replay) == 2
+    for a, b in zip(other.replay, learner.replay, strict=True):
+        assert a.batch_size == b.batch_size and torch.equal(a["pyramid"], b["pyramid"])
+    plain = HandLearner(hand, params, BCConfig(epochs=1, minibatch_episodes=1), 10)
+    plain.update(batches[0])
+    assert plain.replay == []
+
+
 def test_gaze_hold_goes_to_its_gaze_and_stays():
     actions = ACTION_SETS["paper"]
     eye = fixed_gaze_eye("exo", actions)
