@@ -8,12 +8,12 @@ import dataclasses
 import pytest
 import torch
 
-from eyerl.models import PRESETS, FoRT, FoRTConfig
+from eyerl.models import PRESETS, FoRTConfig
 from eyerl.models.readout import FlatReadout, FlatReadoutConfig
 
 from .conftest import random_obs
+from .test_fort import _steps
 
-KEYS = ("logits", "state_value", "hand_chunk")
 
 
 def _with_readouts(
@@ -27,14 +27,6 @@ def _with_readouts(
         eye=dataclasses.replace(cfg.eye, readout=ro(eye)),
         hand=dataclasses.replace(cfg.hand, readout=ro(hand)),
     )
-
-
-def _steps(fort: FoRT, obs) -> dict[str, torch.Tensor]:
-    state, outs = None, []
-    for t in range(obs.shape[1]):
-        out, state = fort.step(obs[:, t], state)
-        outs.append(out)
-    return {k: torch.stack([o[k] for o in outs], 1) for k in KEYS}
 
 
 @pytest.mark.parametrize(
