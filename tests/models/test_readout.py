@@ -12,8 +12,7 @@ from eyerl.models import PRESETS, FoRTConfig
 from eyerl.models.readout import FlatReadout, FlatReadoutConfig
 
 from .conftest import random_obs
-from .test_fort import _steps
-
+from .test_fort import KEYS, _steps
 
 
 def _with_readouts(
