@@ -168,6 +168,26 @@ class BCConfig:
             raise ValueError(f"BCConfig: replay_batches must be >= 0, got {self.replay_batches}")
 
 
+#: Bulky image inputs kept in float16 in the hand's replay (and so in checkpoints): half the
+#: memory and disk, and resume stays exact because what is saved is what is replayed.
+_COMPACT_KEYS = ("pyramid_features", "pyramid")
+
+
+def _compact(td: TensorDictBase) -> TensorDictBase:
+    out = td.clone()
+    for key in _COMPACT_KEYS:
+        if key in out.keys() and out[key].dtype == torch.float32:
+            out[key] = out[key].half()
+    return out
+
+
+def _expand(td: TensorDictBase, like: TensorDictBase) -> TensorDictBase:
+    for key in _COMPACT_KEYS:
+        if key in td.keys() and td[key].dtype != like[key].dtype:
+            td[key] = td[key].to(like[key].dtype)
+    return td
+
+
 class HandLearner:
     """L1 behaviour cloning of the hand's chunks on collected [B, T] batches.
 
@@ -214,9 +234,9 @@ class HandLearner:
         # The keys every batch has (the eye's learner may add some to later batches).
         keys = [k for k in batch.keys() if k != "next" and all(k in r.keys() for r in self.replay)]
         current = batch.select(*keys).detach()
-        data = torch.cat([current, *(r.select(*keys) for r in self.replay)])
+        data = torch.cat([current, *(_expand(r.select(*keys), current) for r in self.replay)])
         if cfg.replay_batches > 0:
-            self.replay = [current.clone(), *self.replay][: cfg.replay_batches]
+            self.replay = [_compact(current), *self.replay][: cfg.replay_batches]
         n = data.shape[0]
         buffer = ReplayBuffer(
             storage=LazyTensorStorage(n, ndim=1, device=batch.device or "cpu"),

@@ -91,6 +91,10 @@ def test_hand_learner_replays_its_last_batches_and_resumes_them():
     assert len(other.replay) == 2
     for a, b in zip(other.replay, learner.replay, strict=True):
         assert a.batch_size == b.batch_size and torch.equal(a["pyramid"], b["pyramid"])
+        assert a["pyramid"].dtype == torch.float16  # kept compact, in memory and on disk
+    torch.testing.assert_close(
+        learner.replay[0]["pyramid"].float(), batches[3]["pyramid"], atol=1e-3, rtol=0
+    )
     plain = HandLearner(hand, params, BCConfig(epochs=1, minibatch_episodes=1), 10)
     plain.update(batches[0])
     assert plain.replay == []
