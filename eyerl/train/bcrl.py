@@ -22,8 +22,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
-from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import ExcludeTransform, RewardSum, TransformedEnv
 
 from eyerl.data.demos import DemoDataset
@@ -34,6 +32,7 @@ from eyerl.models.fort import FoRT
 from eyerl.render import FovealPyramid, in_view, wrap_angle
 from eyerl.rewards.hand import HandFn, HandReward, PathDistance
 from eyerl.train.features import PyramidFeatures
+from eyerl.train.ppo import episode_minibatches, gradient_step
 
 EyeKind = Literal["policy", "fixed_gaze", "random", "exo"]
 Frames = Literal["memory", "cache", "stream", "distinct"]
@@ -237,23 +236,14 @@ class HandLearner:
         data = torch.cat([current, *(_expand(r.select(*keys), current) for r in self.replay)])
         if cfg.replay_batches > 0:
             self.replay = [_compact(current), *self.replay][: cfg.replay_batches]
-        n = data.shape[0]
-        buffer = ReplayBuffer(
-            storage=LazyTensorStorage(n, ndim=1, device=batch.device or "cpu"),
-            sampler=SamplerWithoutReplacement(drop_last=False),
-            batch_size=min(cfg.minibatch_episodes, n),
-        )
-        buffer.extend(data)
+        buffer = episode_minibatches(data, cfg.minibatch_episodes)
         total, norm, steps = 0.0, 0.0, 0
         for _ in range(cfg.epochs):
             for minibatch in buffer:
                 loss, _ = self.loss(minibatch)
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if self._reduce is not None:
-                    self._reduce(self._params)
-                norm += float(torch.nn.utils.clip_grad_norm_(self._params, cfg.max_grad_norm))
-                self.optimizer.step()
+                norm += gradient_step(
+                    self.optimizer, loss, self._params, cfg.max_grad_norm, self._reduce
+                )
                 total += float(loss.detach())
                 steps += 1
         self.scheduler.step()

@@ -20,6 +20,39 @@ from torchrl.modules import ActorValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+GradientHook = Callable[[Sequence[torch.nn.Parameter]], None]
+
+
+def episode_minibatches(batch: TensorDictBase, episodes: int) -> ReplayBuffer:
+    """A buffer over the B whole episodes of a [B, T] batch that yields one pass of [k, T]
+    minibatches (k = ``episodes``, the last one possibly smaller) per iteration."""
+    n = batch.shape[0]
+    buffer = ReplayBuffer(
+        storage=LazyTensorStorage(n, ndim=1, device=batch.device or "cpu"),
+        sampler=SamplerWithoutReplacement(drop_last=False),
+        batch_size=min(episodes, n),
+    )
+    buffer.extend(batch)
+    return buffer
+
+
+def gradient_step(
+    optimizer: torch.optim.Optimizer,
+    loss: torch.Tensor,
+    params: Sequence[torch.nn.Parameter],
+    max_grad_norm: float,
+    reduce_gradients: GradientHook | None = None,
+) -> float:
+    """zero_grad, backward, ``reduce_gradients`` (DDP), clip to ``max_grad_norm``, step;
+    returns the gradient norm before clipping."""
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if reduce_gradients is not None:
+        reduce_gradients(params)
+    norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+    optimizer.step()
+    return float(norm)
+
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -142,13 +175,7 @@ class PPOLearner:
             )
         with torch.no_grad():
             self.advantage(batch)
-        n = batch.shape[0]
-        buffer = ReplayBuffer(
-            storage=LazyTensorStorage(n, ndim=1, device=batch.device or "cpu"),
-            sampler=SamplerWithoutReplacement(drop_last=False),
-            batch_size=min(cfg.minibatch_episodes, n),
-        )
-        buffer.extend(batch)
+        buffer = episode_minibatches(batch, cfg.minibatch_episodes)
         sums: dict[str, float] = {}
         steps = 0
         for _ in range(cfg.epochs):
@@ -157,12 +184,9 @@ class PPOLearner:
                     minibatch = self.trunk(minibatch)
                 losses = self.loss(minibatch)
                 total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
-                self.optimizer.zero_grad(set_to_none=True)
-                total.backward()
-                if self._reduce_gradients is not None:
-                    self._reduce_gradients(self._params)
-                grad_norm = torch.nn.utils.clip_grad_norm_(self._params, cfg.max_grad_norm)
-                self.optimizer.step()
+                grad_norm = gradient_step(
+                    self.optimizer, total, self._params, cfg.max_grad_norm, self._reduce_gradients
+                )
                 for key in (
                     "loss_objective",
                     "loss_critic",
