@@ -17,7 +17,8 @@ Without ``--data`` a synthetic reach dataset on ``--background`` is written to R
 seed; ``unseen_background``: another panorama). ``--init`` starts from an AVP run (its target
 token goes unused: BC-RL has no target view, so the token is zeros). Baselines (``--baselines``)
 train after the policy, on the same data and budget, into RUN_DIR/<name>. Writes
-RUN_DIR/checkpoints/, RUN_DIR/log/ (CSV) and RUN_DIR/config.json. Evaluate with
+RUN_DIR/checkpoints/, RUN_DIR/log/ (CSV), RUN_DIR/config.json and RUN_DIR/rollout.mp4 (the
+trained eye on a training demo, the hand's and the demo's tool paths drawn). Evaluate with
 ``python recipes/evaluate.py bcrl --checkpoint RUN_DIR --data RUN_DIR/data/heldout --out DIR``.
 """
 
@@ -40,6 +41,7 @@ from tqdm import tqdm
 
 from eyerl.data import SynthConfig, assets_dir, write_synth_dataset
 from eyerl.envs import ACTION_SETS
+from eyerl.eval.video import write_bcrl_rollout
 from eyerl.models import PRESETS as MODELS
 from eyerl.models import make_eye_operator, make_hand_module
 from eyerl.models.fort import FoRT
@@ -65,7 +67,7 @@ from eyerl.train.distributed import (
 from eyerl.train.loading import HandSpec, load_fort, save_hand_spec
 
 Model = Literal["tiny", "cpu-bcrl", "cpu-bcrl-no-fovea", "cpu-demo", "paper", "release", "no-fovea"]
-Baseline = Literal["fixed_gaze", "random_eye_bc", "exo", "no_fovea"]
+Baseline = Literal["fixed_gaze", "random_eye_bc", "exo", "no_fovea", "oracle"]
 NO_FOVEA: dict[str, Model] = {"cpu-bcrl": "cpu-bcrl-no-fovea", "paper": "no-fovea"}
 UNSEEN_BACKGROUND = "pedestrian_overpass_1024x512.hdr"
 
@@ -133,6 +135,9 @@ class BCRLConfig:
     threads: int = 1
     """Torch CPU threads per process (0: torch's default). One avoids OpenMP oversubscription,
     which slows small models several-fold on shared CPUs."""
+    video: bool = True
+    """Write RUN_DIR/rollout.mp4 at the end: the trained eye on a training demo, with the hand's
+    predicted and the demonstrated tool paths drawn over its view (baselines write none)."""
 
 
 _BASE = BCRLConfig()
@@ -309,6 +314,11 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
         )  # fmt: skip
         bar.update()
     bar.close()
+    if cfg.video and ctx.is_main:  # before shutdown, which closes the env
+        write_bcrl_rollout(
+            parts.env, parts.policy, make_hand_module(fort), cfg.out / "rollout.mp4",
+            steps=cfg.playback.episode_steps,
+        )  # fmt: skip
     collector.shutdown()
     assert_synchronised(fort, ctx)
     return latest(cfg.out)
@@ -329,12 +339,19 @@ def rollout_metrics(batch, pyramid) -> dict[str, float]:
 
 def baseline_config(cfg: BCRLConfig, name: Baseline, data: Path) -> BCRLConfig:
     """The run of baseline ``name`` beside ``cfg``'s: same data, model and budget."""
-    base = dataclasses.replace(cfg, out=cfg.out / name, data=data, baselines=(), eval_sets=False)
+    base = dataclasses.replace(
+        cfg, out=cfg.out / name, data=data, baselines=(), eval_sets=False, video=False
+    )
     if name == "no_fovea":
         if cfg.model not in NO_FOVEA:
             raise ValueError(f"no_fovea: no non-foveal variant of model {cfg.model!r}")
         return dataclasses.replace(base, model=NO_FOVEA[cfg.model], init=None)
-    eye: EyeKind = {"fixed_gaze": "fixed_gaze", "random_eye_bc": "random", "exo": "exo"}[name]  # type: ignore[assignment]
+    eye: EyeKind = {
+        "fixed_gaze": "fixed_gaze",
+        "random_eye_bc": "random",
+        "exo": "exo",
+        "oracle": "oracle",
+    }[name]  # type: ignore[assignment]
     return dataclasses.replace(base, eye=eye)
 
 

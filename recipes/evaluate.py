@@ -6,6 +6,7 @@ Usage:
 
     python recipes/evaluate.py object-search --checkpoint runs/avp --out runs/avp/eval --budget 20
     python recipes/evaluate.py bcrl --checkpoint RUN_DIR_OR_FILE --data DATASET_DIR --out DIR
+    python recipes/evaluate.py bcrl --checkpoint RUN_DIR --data RUN_DIR/data/heldout --out DIR --video DIR/rollout.mp4
 
 scene-search: per panorama, 24 targets on a 4 x 6 grid of 40-degree views in S order, 20 steps
 each (eyerl.eval.search). Writes DIR/results.json ({"policy": {"exact_match", "similarity"},
@@ -20,7 +21,9 @@ with *_std over seeds), DIR/results.md, DIR/success_by_step.png and DIR/gaze_pat
 
 bcrl: the BC-RL policy, a random eye and the baselines trained beside it, on held-out demos
 (eyerl.eval.bcrl). Writes DIR/results.json ({"policy": {"target_in_view", "tool_error_m", ...},
-"random_eye": {...}, "fixed_gaze": {...}}), DIR/results.md and DIR/results.png.
+"random_eye": {...}, "fixed_gaze": {...}}), DIR/results.md and DIR/results.png (and, with
+``--video FILE.mp4``, the policy's rollout with its predicted and the demonstrated tool paths
+drawn over the eye's view).
 """
 
 from __future__ import annotations

@@ -16,6 +16,10 @@ Methods: "policy" (the run's eye and hand), "random_eye" (the run's hand with un
 eye actions), and the baselines trained beside it in the run directory (RUN_DIR/fixed_gaze: a
 hand trained with the eye frozen at neutral; RUN_DIR/exo: the eye held on the workspace;
 RUN_DIR/no_fovea: the non-foveal model; RUN_DIR/random_eye_bc: a hand trained beside a random eye).
+
+With ``video`` set, the policy's rollout on one held-out episode is also written as an MP4, the
+hand's predicted and the demonstrated tool paths drawn over the eye's view
+(:func:`eyerl.eval.video.write_bcrl_rollout`).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_ty
 from eyerl.data import DemoDataset
 from eyerl.envs import ACTION_SETS
 from eyerl.eval.report import markdown_table, save_figure, write_results
+from eyerl.eval.video import write_bcrl_rollout
 from eyerl.models import make_eye_operator, make_hand_module
 from eyerl.models.fort import FoRT
 from eyerl.rewards.hand import masked_path_distance
@@ -53,7 +58,7 @@ from eyerl.train.checkpoint import latest
 from eyerl.train.loading import load_fort, run_dir_of
 
 #: Baseline run directories (inside the policy's run directory) and their eyes.
-BASELINE_DIRS = ("fixed_gaze", "exo", "no_fovea", "random_eye_bc")
+BASELINE_DIRS = ("fixed_gaze", "exo", "no_fovea", "random_eye_bc", "oracle")
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,8 @@ class BCRLEval:
     """Consecutive in-view steps that count as settled."""
     threads: int = 1
     """Torch CPU threads (0: torch's default); one avoids oversubscription on shared CPUs."""
+    video: Path | None = None
+    """Also write an MP4 of the policy on one held-out episode here (FILE.mp4)."""
 
 
 @dataclass
@@ -227,7 +234,27 @@ def evaluate_bcrl(cfg: BCRLEval) -> dict[str, dict[str, float]]:
     }
     write_results(cfg.out, table, meta)
     plot_results(cfg.out / "results.png", table)
+    if cfg.video is not None:
+        write_policy_video(fort, run, playback, cfg)
     return table
+
+
+def write_policy_video(
+    fort: FoRT, run: dict[str, Any], playback: PlaybackConfig, cfg: BCRLEval
+) -> Path:
+    """The policy's rollout video on one episode of ``cfg.data`` at ``cfg.video`` (sampled eye
+    actions, as in the metrics)."""
+    assert cfg.video is not None
+    torch.manual_seed(cfg.seed)
+    env = make_bcrl_env(
+        cfg.data, fort, make_hand_module(fort), playback, batch_size=1,
+        action_set=run["action_set"], seed=cfg.seed,
+    )  # fmt: skip
+    eye = make_eye_operator(fort, precomputed_features=True).get_policy_operator()
+    try:
+        return write_bcrl_rollout(env, eye, make_hand_module(fort), cfg.video)
+    finally:
+        env.close()
 
 
 def plot_results(path: Path, table: dict[str, dict[str, float]]) -> Path:

@@ -29,12 +29,12 @@ from eyerl.data.distinct_frames import DistinctFrames
 from eyerl.data.stats import Parameterization
 from eyerl.envs import ACTION_SETS, EyeActionSet, make_demo_env
 from eyerl.models.fort import FoRT
-from eyerl.render import FovealPyramid, in_view, wrap_angle
+from eyerl.render import FovealPyramid, direction_to_angles, in_view, wrap_angle
 from eyerl.rewards.hand import HandFn, HandReward, PathDistance
 from eyerl.train.features import PyramidFeatures
 from eyerl.train.ppo import episode_minibatches, gradient_step
 
-EyeKind = Literal["policy", "fixed_gaze", "random", "exo"]
+EyeKind = Literal["policy", "fixed_gaze", "random", "exo", "oracle"]
 Frames = Literal["memory", "cache", "stream", "distinct"]
 
 #: Where the scripted eyes hold their gaze, (azimuth, elevation) in degrees: neutral for
@@ -286,19 +286,39 @@ class GazeHold(TensorDictModuleBase):
         self.register_buffer("deltas", action_set.deltas(dtype=torch.float64), persistent=False)
         self.held = (math.radians(azimuth_deg), math.radians(elevation_deg))
 
+    def goal(self, tensordict: TensorDictBase) -> tuple[Tensor | float, Tensor | float]:
+        """Where to look, (azimuth, elevation) in radians (scalars or one per env)."""
+        return self.held
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         gaze = tensordict["gaze_angles"].double()
+        az, el = (torch.as_tensor(a, dtype=gaze.dtype).unsqueeze(-1) for a in self.goal(tensordict))
         nxt = gaze.unsqueeze(-2) + self.deltas.to(gaze.device)  # (..., n, 2)
-        d_az = wrap_angle(nxt[..., 0] - self.held[0]) * torch.cos(nxt[..., 1])
-        d_el = nxt[..., 1] - self.held[1]
+        d_az = wrap_angle(nxt[..., 0] - az) * torch.cos(nxt[..., 1])
+        d_el = nxt[..., 1] - el
         cost = d_az**2 + d_el**2
         action = cost.argmin(-1)  # ties go to the lowest index: "stay" (0) first
         tensordict["action"] = action
         return tensordict
 
 
+class TargetTracker(GazeHold):
+    """The oracle eye: it reads the demo's target direction (privileged: no learned eye has it)
+    and steps its gaze toward it, so it bounds what looking can give the hand ("oracle")."""
+
+    def __init__(self, action_set: EyeActionSet):
+        super().__init__(action_set, 0.0, 0.0)
+        self.in_keys = ["gaze_angles", "target_direction"]
+
+    def goal(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
+        return direction_to_angles(tensordict["target_direction"].double())
+
+
 def fixed_gaze_eye(kind: str, action_set: EyeActionSet) -> GazeHold:
-    """The scripted eye of a baseline: "fixed_gaze" (neutral) or "exo" (the workspace)."""
+    """The scripted eye of a baseline: "fixed_gaze" (neutral), "exo" (the workspace) or
+    "oracle" (tracks the target)."""
+    if kind == "oracle":
+        return TargetTracker(action_set)
     az, el = HELD_GAZE_DEG[kind]
     return GazeHold(action_set, az, el)
 

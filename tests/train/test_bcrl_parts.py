@@ -115,6 +115,33 @@ def test_gaze_hold_goes_to_its_gaze_and_stays():
     assert isinstance(fixed_gaze_eye("fixed_gaze", actions), GazeHold)
 
 
+def test_oracle_eye_follows_a_moving_target():
+    from eyerl.render import gaze_direction
+
+    actions = ACTION_SETS["paper"]
+    eye = fixed_gaze_eye("oracle", actions)
+    deltas = actions.deltas(dtype=torch.float64)
+    gaze = torch.deg2rad(torch.tensor([[170.0, 30.0], [-20.0, 0.0]], dtype=torch.float64))
+
+    def run(target_deg: list[list[float]], steps: int) -> TensorDict:
+        nonlocal gaze
+        t = torch.deg2rad(torch.tensor(target_deg, dtype=torch.float64))
+        direction = gaze_direction(t[:, 0], t[:, 1]).float()
+        for _ in range(steps):
+            td = eye(TensorDict({"gaze_angles": gaze.float(), "target_direction": direction}, [2]))
+            gaze = gaze + deltas[td["action"]]
+        return td
+
+    # Across the +-180 seam for the first env, down to the table for the second.
+    td = run([[-160.0, -40.0], [50.0, -50.0]], 20)
+    want = torch.deg2rad(torch.tensor([[200.0, -40.0], [50.0, -50.0]], dtype=torch.float64))
+    torch.testing.assert_close(gaze, want, atol=1e-9, rtol=0)
+    assert (td["action"] == 0).all()  # it holds once it is there
+    run([[-120.0, -40.0], [80.0, -50.0]], 10)  # the target jumps: the eye follows
+    want = torch.deg2rad(torch.tensor([[240.0, -40.0], [80.0, -50.0]], dtype=torch.float64))
+    torch.testing.assert_close(gaze, want, atol=1e-9, rtol=0)
+
+
 def test_single_process_distributed_is_a_no_op(monkeypatch):
     monkeypatch.delenv("WORLD_SIZE", raising=False)
     ctx = init_distributed()
