@@ -136,6 +136,7 @@ class Stream(nn.Module):
         query_times: list[int],
         channels: int = 0,
         tokens: int = 0,
+        token_rays: Tensor | None = None,
     ):
         super().__init__()
         self.window, self.n_queries = stream.window, len(query_times)
@@ -144,7 +145,9 @@ class Stream(nn.Module):
         self.readout = (
             None
             if ro is None
-            else FlatReadout(ro, channels, tokens, cfg.pyramid.levels, cfg.width, len(BASE_TOKENS))
+            else FlatReadout(
+                ro, channels, tokens, cfg.pyramid.levels, cfg.width, len(BASE_TOKENS), token_rays
+            )
         )
         self.n_base = len(BASE_TOKENS) + (self.readout_mode == "token")
         self.blocks = nn.ModuleList(
@@ -179,12 +182,16 @@ class Stream(nn.Module):
         return self.readout_mode == "head"
 
     def read(
-        self, features: Float[Tensor, "n L G2 C"], base: Float[Tensor, "*B 3 D"]
+        self,
+        features: Float[Tensor, "n L G2 C"],
+        base: Float[Tensor, "*B 3 D"],
+        gaze: Float[Tensor, "*B 3"] | None = None,
     ) -> Float[Tensor, "*B D"]:
         """The readout's (D,) vector per step; n = prod(*B) steps, in ``base``'s order."""
         assert self.readout is not None
         lead = base.shape[:-2]
-        return self.readout(features, base.reshape(-1, *base.shape[-2:])).view(*lead, -1)
+        flat_gaze = None if gaze is None else gaze.reshape(-1, 3)
+        return self.readout(features, base.reshape(-1, *base.shape[-2:]), flat_gaze).view(*lead, -1)
 
     def inputs(self, base: Float[Tensor, "*B n_base D"]) -> Float[Tensor, "*B M D"]:
         q = self.query.expand(*base.shape[:-2], self.n_queries, -1)
@@ -265,8 +272,10 @@ class FoRT(nn.Module):
             positions=g * g if cfg.image_positions else 0,
         )  # fmt: skip
         c = self.backbone.channels
-        self.eye = Stream(cfg, cfg.eye, image_pos, centre, [0], c, g * g)
-        self.hand = Stream(cfg, cfg.hand, image_pos, centre, list(range(cfg.chunk)), c, g * g)
+        xy = token_positions(cfg.pyramid, g).double()
+        rays = cam.pixel_rays(xy[:, 0], xy[:, 1])[0].float().view(cfg.pyramid.levels, g * g, 3)
+        self.eye = Stream(cfg, cfg.eye, image_pos, centre, [0], c, g * g, rays)
+        self.hand = Stream(cfg, cfg.hand, image_pos, centre, list(range(cfg.chunk)), c, g * g, rays)
         self.eye_logits = nn.Linear(cfg.width, cfg.n_actions)
         self.eye_value = nn.Linear(cfg.width, 1)
         self.hand_head = nn.Linear(cfg.width, cfg.joints)
@@ -340,7 +349,7 @@ class FoRT(nn.Module):
         base = self._base(obs, getattr(self.config, name), target)
         if stream.readout_mode is None:
             return base
-        r = stream.read(feats, base)
+        r = stream.read(feats, base, obs.get("gaze"))
         if stream.skips_blocks:
             return stream.norm(r)
         return torch.cat((base, r.unsqueeze(-2)), -2)

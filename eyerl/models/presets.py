@@ -9,14 +9,18 @@
   an eye + hand step fits the 30 Hz budget on two CPU cores (benchmarks/policy.py);
 - "cpu-bcrl": the BC-RL loop on two CPU cores: EfficientNet-Lite0 over the released 3 crops
   resized to 64 (4 x 4 tokens a level), width 64, 15-step chunks (1 s at 15 Hz). Both streams
-  read the step's features through a flat "head" readout (:mod:`eyerl.models.readout`: every
-  token standardised, projected to 8 numbers and flattened, then an MLP), not through
-  attention: a one-block attention hand never learned *where* the target is from the tokens
-  (its error after a target jump stayed at the blind level), the readout does. So this
-  preset's eye is memoryless (the step's view, gaze and proprio) and its transformer blocks,
-  kept for the attention variant, go unused. The hand drops its proprio token half the time
-  in training (paper 0.1): without it the hand must read the target to place its absolute
-  chunks, so it learns to look from every step with the target in view;
+  read the step's features through a flat "head" readout (:mod:`eyerl.models.readout`), not
+  through attention: a one-block attention hand never learned *where* the target is from the
+  tokens (its error after a target jump stayed at the blind level), the readout does. The eye
+  reads every token in its own slots (where in the *image*: which way to turn); the hand
+  reads attention poolings that give the *world* direction of what they attend to, so it
+  learns where the target is from every view that shows it, whatever the gaze. With slots the
+  hand learned one gaze at a time, did worse with a wandering eye than blind, and taught the
+  eye to look away (held-out target in view 0.24 after cpu-demo training; 0.76 with the world
+  readout). So this preset's eye is memoryless (the step's view, gaze and proprio) and its
+  transformer blocks, kept for the attention variant, go unused. The hand drops its proprio
+  token half the time in training (paper 0.1): without it the hand must read the target to
+  place its absolute chunks, so it learns to look from every step with the target in view;
   "cpu-bcrl-no-fovea" is its non-foveal ablation (one full-frame level at 112: 49 tokens);
 - "tiny": a random tiny ViT over 2 x 32 crops, width 32: for tests.
 """
@@ -41,7 +45,10 @@ _CPU_BCRL = dataclasses.replace(
     rope=RoPEConfig(axes=(4, 6, 6)),
     eye=StreamConfig(depth=1, window=10, readout=FlatReadoutConfig(mode="head")),
     hand=StreamConfig(
-        depth=1, window=1, proprio_dropout=0.5, readout=FlatReadoutConfig(mode="head")
+        depth=1,
+        window=1,
+        proprio_dropout=0.5,
+        readout=FlatReadoutConfig(mode="head", inputs="world"),
     ),
     chunk=15,
     image_positions=True,

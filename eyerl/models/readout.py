@@ -11,9 +11,16 @@ Per step, with L levels of G2 = G * G backbone tokens of C channels and model wi
 
 1. each token (C,) of the chosen levels is standardised over its channels (a LayerNorm without
    affine parameters: the frozen backbone's scale drops out, nothing to learn);
-2. one shared ``Linear(C, token_dim)`` projects every token; the projections are flattened in
-   (level, position) order, so every token keeps its own input slots and the MLP sees *where*
-   each feature is without any position embedding: (levels * G2 * token_dim,);
+2. one shared ``Linear(C, token_dim)`` projects every token. What the MLP reads of them is
+   :attr:`FlatReadoutConfig.inputs`:
+
+   - ``"slots"``: the projections flattened in (level, position) order, so every token keeps
+     its own input slots and the MLP sees *where in the image* each feature is without any
+     position embedding: (levels * G2 * token_dim,);
+   - ``"world"``: per level, ``heads`` softmax poolings over the tokens, each giving the world
+     direction it attends to (the token rays turned by the gaze), the attended projection and
+     its score's log-sum-exp: (levels * heads * (3 + token_dim + 1),). Where a thing is in the
+     world then reads the same from every gaze that sees it;
 3. that is concatenated with the stream's non-image tokens of the step (gaze, proprio and
    target tokens, 3 * D, from the shared tokenisers; the proprio token is the one the stream's
    proprio dropout acts on) and mapped by an MLP ``[Linear, GELU] x depth, Linear`` to (D,).
@@ -37,7 +44,10 @@ import torch
 from jaxtyping import Float
 from torch import Tensor, nn
 
+from eyerl.render.geometry import R_world_camera, direction_to_angles
+
 ReadoutMode = Literal["head", "token"]
+ReadoutInputs = Literal["slots", "world"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +59,10 @@ class FlatReadoutConfig:
     token_dim: per-token projection size P (each token keeps its own P input slots).
     hidden: MLP hidden width H.
     depth: MLP hidden layers (>= 1).
+    inputs: how the step's tokens reach the MLP: "slots" (each token in its own input slots,
+        so *where in the image* is explicit) or "world" (``heads`` attention poolings per level,
+        each giving the world direction it attends to; see :class:`FlatReadout`).
+    heads: attention poolings per level with ``inputs="world"``.
     """
 
     mode: ReadoutMode = "head"
@@ -56,14 +70,22 @@ class FlatReadoutConfig:
     token_dim: int = 8
     hidden: int = 256
     depth: int = 2
+    inputs: ReadoutInputs = "slots"
+    heads: int = 4
 
     def __post_init__(self) -> None:
         if self.mode not in ("head", "token"):
             raise ValueError(
                 f"FlatReadoutConfig: mode must be 'head' or 'token', got {self.mode!r}"
             )
-        if self.token_dim < 1 or self.hidden < 1 or self.depth < 1:
-            raise ValueError(f"FlatReadoutConfig: token_dim, hidden, depth must be >= 1: {self}")
+        if self.inputs not in ("slots", "world"):
+            raise ValueError(
+                f"FlatReadoutConfig: inputs must be 'slots' or 'world', got {self.inputs!r}"
+            )
+        if min(self.token_dim, self.hidden, self.depth, self.heads) < 1:
+            raise ValueError(
+                f"FlatReadoutConfig: token_dim, hidden, depth, heads must be >= 1: {self}"
+            )
         if self.levels is not None and (not self.levels or min(self.levels) < 0):
             raise ValueError(f"FlatReadoutConfig: levels must be non-empty indices >= 0: {self}")
 
@@ -71,11 +93,23 @@ class FlatReadoutConfig:
 class FlatReadout(nn.Module):
     """The readout MLP of :class:`FlatReadoutConfig`.
 
+    With ``inputs="slots"`` the MLP reads every projected token in its own slots: it sees where
+    in the *image* a feature is, so what it learns about a place in the world holds for one
+    gaze only. With ``inputs="world"`` each of ``heads`` scores per level is a softmax over the
+    level's tokens, and the MLP reads, per level and head, the world direction the head attends
+    to (the attention-weighted token rays, rotated by the gaze), the attended projected
+    feature, and the log-sum-exp of the scores (how strongly the head found what it scores):
+    ``levels * heads * (3 + token_dim + 1)`` numbers. A target seen from any gaze then reaches
+    the MLP as the same direction, so a hand learns where it is from every view that shows it
+    (the role of the paper's world-frame token positions), not from one gaze at a time.
+
     Args:
         config: the readout's settings.
         channels: backbone channels C. tokens: tokens per level G2. levels: pyramid levels L.
         width: model width D (of the stream's tokens and of the output). base_tokens: the
             stream's non-image tokens per step the readout also reads (3: gaze, proprio, target).
+        token_rays: (L, G2, 3) unit camera-frame (OpenCV) ray of every token centre; needed by
+            ``inputs="world"``.
     """
 
     def __init__(
@@ -86,6 +120,7 @@ class FlatReadout(nn.Module):
         levels: int,
         width: int,
         base_tokens: int = 3,
+        token_rays: Tensor | None = None,
     ):
         super().__init__()
         self.config = config
@@ -98,7 +133,19 @@ class FlatReadout(nn.Module):
         self.register_buffer("levels", torch.tensor(chosen, dtype=torch.long), persistent=False)
         self.norm = nn.LayerNorm(channels, elementwise_affine=False)
         self.proj = nn.Linear(channels, config.token_dim)
-        n_in = len(chosen) * tokens * config.token_dim + base_tokens * width
+        self.world = config.inputs == "world"
+        if self.world:
+            if token_rays is None or tuple(token_rays.shape) != (levels, tokens, 3):
+                raise ValueError(
+                    f"FlatReadout: inputs='world' needs token_rays of shape ({levels}, {tokens}, 3)"
+                )
+            self.rays: Tensor
+            self.register_buffer("rays", token_rays[list(chosen)].float(), persistent=False)
+            self.score = nn.Linear(config.token_dim, config.heads)
+            n_img = len(chosen) * config.heads * (3 + config.token_dim + 1)
+        else:
+            n_img = len(chosen) * tokens * config.token_dim
+        n_in = n_img + base_tokens * width
         layers: list[nn.Module] = []
         for _ in range(config.depth):
             layers += [nn.Linear(n_in, config.hidden), nn.GELU()]
@@ -107,8 +154,28 @@ class FlatReadout(nn.Module):
         self.mlp = nn.Sequential(*layers)
 
     def forward(
-        self, features: Float[Tensor, "n L G2 C"], base: Float[Tensor, "n M D"]
+        self,
+        features: Float[Tensor, "n L G2 C"],
+        base: Float[Tensor, "n M D"],
+        gaze: Float[Tensor, "n 3"] | None = None,
     ) -> Float[Tensor, "n D"]:
-        """``features`` the step's raw backbone tokens, ``base`` its M non-image tokens."""
+        """``features`` the step's raw backbone tokens, ``base`` its M non-image tokens,
+        ``gaze`` its unit world gaze direction (needed by ``inputs="world"``)."""
         x = self.proj(self.norm(features.index_select(1, self.levels)))  # (n, L', G2, P)
+        if self.world:
+            if gaze is None:
+                raise ValueError("FlatReadout: inputs='world' needs the gaze direction")
+            x = self._pool(x, gaze.reshape(-1, 3))
         return self.mlp(torch.cat((x.flatten(1), base.flatten(1)), -1))
+
+    def _pool(self, x: Float[Tensor, "n L G2 P"], gaze: Float[Tensor, "n 3"]) -> Tensor:
+        """(n, L', heads, 3 + P + 1): attended world direction, feature and score strength."""
+        az, el = direction_to_angles(gaze.float())
+        R = R_world_camera(az, el)  # (n, 3, 3)
+        rays = torch.einsum("nij,lgj->nlgi", R, self.rays)  # (n, L', G2, 3) world frame
+        scores = self.score(x)  # (n, L', G2, H)
+        attn = scores.softmax(2)
+        where = torch.einsum("nlgh,nlgi->nlhi", attn, rays)
+        what = torch.einsum("nlgh,nlgp->nlhp", attn, x)
+        strength = scores.logsumexp(2).unsqueeze(-1)  # (n, L', H, 1)
+        return torch.cat((where, what, strength), -1)
