@@ -6,8 +6,9 @@ Usage:
     python benchmarks/bcrl.py --preset paper --random-backbone  # on a GPU (no weights needed)
 
 Workload: recipes/bcrl_train.py's preset (cpu-demo: B = 16 envs x 130-step episodes of a
-synthetic reach dataset on the Jordan Pond panorama, the cpu-bcrl FoRT with its flat readouts,
-10 PPO and 8 BC epochs, both over minibatches of 2 episodes),
+synthetic reach dataset on the Jordan Pond panorama, the cpu-bcrl FoRT with its flat readouts
+(the hand's: world poolings), 10 PPO epochs and 2 BC epochs over the batch and the kept ones
+(up to 8; fewer in a short benchmark), all in minibatches of 2 episodes),
 ``--iterations`` timed iterations after ``--warmup`` ones (the first fill the feature cache).
 The paper target is 7M env steps in under 2 hours on one H100: 972 env steps/s. Prints a
 Markdown table, then, as its last line, one JSON object with the figures.

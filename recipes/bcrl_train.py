@@ -131,6 +131,10 @@ class BCRLConfig:
     resume: bool = False
     """Continue from the run directory's latest checkpoint."""
     seed: int = 0
+    """cpu-demo's outcome hangs on it (and on any change to the run): with seed 0 the hand
+    learns to read the target early and the eye learns to keep it in view (held-out 0.76);
+    with seed 1, and in five variants of seed 0, the still-poor hand did better on the blank
+    views above the table, and the eye learned to look up (in view 0.02-0.3)."""
     device: str = "cpu"
     threads: int = 1
     """Torch CPU threads per process (0: torch's default). One avoids OpenMP oversubscription,
