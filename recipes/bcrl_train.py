@@ -133,8 +133,9 @@ class BCRLConfig:
     seed: int = 0
     """cpu-demo's outcome hangs on it (and on any change to the run): with seed 0 the hand
     learns to read the target early and the eye learns to keep it in view (held-out 0.76);
-    with seed 1, and in five variants of seed 0, the still-poor hand did better on the blank
-    views above the table, and the eye learned to look up (in view 0.02-0.3)."""
+    with seed 1, and in six variants of seed 0, the still-poor hand did no better, or worse,
+    when the target came into view, and the eye learned to look at the horizon or above it,
+    away from the table (in view 0.02-0.3 of the training rollouts)."""
     device: str = "cpu"
     threads: int = 1
     """Torch CPU threads per process (0: torch's default). One avoids OpenMP oversubscription,
