@@ -19,10 +19,9 @@ Usage (e.g. at the end of a recipe, before the collector shuts the env down)::
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -30,13 +29,13 @@ import numpy as np
 import torch
 from jaxtyping import Bool, Float
 from tensordict import TensorDictBase
-from torch import Tensor, nn
+from torch import Tensor
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from eyerl.data.video import VideoWriter
 from eyerl.io import atomic_path
-from eyerl.render import FovealPyramid, in_view, to_camera
-from eyerl.rewards.hand import ChunkPaths
+from eyerl.render import FovealPyramid, direction_to_angles, in_view, to_camera
+from eyerl.rewards.hand import ChunkPaths, eval_mode
 from eyerl.train.bcrl import hand_reward_of
 
 Policy = Callable[[TensorDictBase], TensorDictBase]
@@ -50,6 +49,11 @@ def _to_uint8(image: Tensor) -> np.ndarray:
     if image.dtype == torch.uint8:  # e.g. demo frames kept as uint8 texels
         return image.permute(1, 2, 0).cpu().numpy()
     return (image.detach().float().clamp(0, 1) * 255).round().byte().permute(1, 2, 0).cpu().numpy()
+
+
+def _angles(direction: Tensor) -> np.ndarray:
+    """(2,) (azimuth, elevation) rad of a world direction (3,)."""
+    return np.array([float(a) for a in direction_to_angles(direction.double().cpu())])
 
 
 def _pixels(angles: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -191,8 +195,7 @@ def _frame(
     target = None
     radius = 0.0
     if "target_direction" in td.keys():
-        x, y, z = td["target_direction"][b].double().tolist()
-        target = np.array([math.atan2(y, x), math.atan2(z, math.hypot(x, y))])
+        target = _angles(td["target_direction"][b])
         radius = float(td["target_radius"][b])
     frame = np.concatenate((eye, panorama_panel(pano, gazes, target, radius)), axis=1)
     text = f"step {step}"
@@ -279,20 +282,6 @@ def _mark_target(
     cv2.circle(panel, tuple(np.round(px[0]).astype(int).tolist()), r, _RED, 2, cv2.LINE_AA)
 
 
-@contextlib.contextmanager
-def _eval_mode(*modules: object) -> Iterator[None]:
-    """Every ``nn.Module`` among ``modules`` (and its children) in eval mode for the block."""
-    mods = [m for x in modules if isinstance(x, nn.Module) for m in x.modules()]
-    modes = [m.training for m in mods]
-    for m in mods:
-        m.training = False
-    try:
-        yield
-    finally:
-        for m, mode in zip(mods, modes, strict=True):
-            m.training = mode
-
-
 def write_bcrl_rollout(
     env,
     eye_policy: Policy,
@@ -344,7 +333,7 @@ def write_bcrl_rollout(
         atomic_path(path, suffix=".mp4") as tmp,
         set_exploration_type(exploration),
         torch.no_grad(),
-        _eval_mode(eye_policy, hand),
+        eval_mode(eye_policy, hand),
         VideoWriter(tmp, fps, 3 * height, height) as video,
     ):
         td = env.reset()
@@ -408,9 +397,8 @@ def _bcrl_frame(
         _draw_path(eye, *eye_panel_pixels(tools[key], az, el, pyramid, height), colour)
     direction, radius = td["target_direction"][b], float(td["target_radius"][b])
     _mark_target(eye, direction, radius, torch.from_numpy(gazes[-1]), pyramid)
-    x, y, z = direction.double().tolist()
-    target = np.array([math.atan2(y, x), math.atan2(z, math.hypot(x, y))])
-    has_target = math.hypot(x, y, z) > 0.5
+    target = _angles(direction)
+    has_target = float(direction.norm()) > 0.5  # demos without annotations carry zeros
     right = panorama_panel(pano, gazes, target if has_target else None, radius)
     frame = np.concatenate((eye, right), axis=1)
     text = f"step {step}"

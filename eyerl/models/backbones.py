@@ -266,3 +266,11 @@ def token_positions(pyramid: FovealPyramid, grid: int) -> Float[Tensor, "N 2"]:
         y, x = torch.meshgrid(c * side / grid, c * side / grid, indexing="ij")
         out.append(torch.stack((x + cam.width / 2, y + cam.height / 2), -1).reshape(-1, 2))
     return torch.cat(out).float()
+
+
+def token_rays(pyramid: FovealPyramid, grid: int) -> Float[Tensor, "L G2 3"]:
+    """Unit camera-frame (OpenCV) ray through every token centre of :func:`token_positions`,
+    per level: (levels, grid * grid, 3)."""
+    xy = token_positions(pyramid, grid).double()
+    rays = pyramid.camera.pixel_rays(xy[:, 0], xy[:, 1])[0]
+    return rays.float().view(pyramid.levels, grid * grid, 3)

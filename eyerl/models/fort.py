@@ -35,7 +35,7 @@ from tensordict import TensorDictBase
 from torch import Tensor, nn
 
 from eyerl.models.attention import Backend, FlexMasks, FoRTBlock, window_valid
-from eyerl.models.backbones import BackboneConfig, token_positions
+from eyerl.models.backbones import BackboneConfig, token_positions, token_rays
 from eyerl.models.readout import FlatReadout, FlatReadoutConfig
 from eyerl.models.rope import RoPEConfig, rope_tables
 from eyerl.models.tokens import Tokenisers
@@ -272,8 +272,7 @@ class FoRT(nn.Module):
             positions=g * g if cfg.image_positions else 0,
         )  # fmt: skip
         c = self.backbone.channels
-        xy = token_positions(cfg.pyramid, g).double()
-        rays = cam.pixel_rays(xy[:, 0], xy[:, 1])[0].float().view(cfg.pyramid.levels, g * g, 3)
+        rays = token_rays(cfg.pyramid, g)
         self.eye = Stream(cfg, cfg.eye, image_pos, centre, [0], c, g * g, rays)
         self.hand = Stream(cfg, cfg.hand, image_pos, centre, list(range(cfg.chunk)), c, g * g, rays)
         self.eye_logits = nn.Linear(cfg.width, cfg.n_actions)

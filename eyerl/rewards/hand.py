@@ -17,7 +17,8 @@ in the env's ``state_dict`` nor moved by ``env.to``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import Literal
 
 import torch
@@ -31,6 +32,21 @@ from eyerl.kinematics import UR5e, frechet_distance, pairwise_distances
 
 PathDistance = Literal["frechet", "chamfer"]
 HandFn = Callable[[TensorDictBase], TensorDictBase]
+
+
+@contextlib.contextmanager
+def eval_mode(*modules: object) -> Iterator[None]:
+    """Every ``nn.Module`` among ``modules`` (and its children) in eval mode for the block, each
+    restored to its own mode after; anything else is left alone."""
+    mods = [m for x in modules if isinstance(x, nn.Module) for m in x.modules()]
+    modes = [m.training for m in mods]
+    for m in mods:
+        m.training = False
+    try:
+        yield
+    finally:
+        for m, mode in zip(mods, modes, strict=True):
+            m.training = mode
 
 
 def masked_path_distance(
@@ -124,16 +140,8 @@ class HandReward(Transform):
 
     def predict(self, obs: TensorDictBase) -> Tensor:
         """The hand's chunk (B, K, 7) for one step's observations, no grad, eval mode."""
-        hand = self.hand
-        modes = [(m, m.training) for m in hand.modules()] if isinstance(hand, nn.Module) else []
-        for m, _ in modes:
-            m.training = False
-        try:
-            with torch.no_grad():
-                return hand(obs.copy())["hand_chunk"]
-        finally:
-            for m, mode in modes:
-                m.training = mode
+        with torch.no_grad(), eval_mode(self.hand):
+            return self.hand(obs.copy())["hand_chunk"]
 
     def distances(self, obs: TensorDictBase, chunk: Tensor) -> Tensor:
         """(B,) path distance (m) of ``chunk`` against the observation's demonstrated chunk."""

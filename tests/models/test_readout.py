@@ -117,11 +117,9 @@ def test_the_readout_learns_where_a_feature_is():
 
 def _world_readout(tokens: int = 16, **kw) -> tuple[FlatReadout, torch.Tensor]:
     """A one-level world readout over a 4 x 4 token grid of the cpu-bcrl pyramid's widest level."""
-    fort = PRESETS["cpu-bcrl"]
-    from eyerl.models.backbones import token_positions
+    from eyerl.models.backbones import token_rays
 
-    xy = token_positions(fort.pyramid, 4).double()
-    rays = fort.pyramid.camera.pixel_rays(xy[:, 0], xy[:, 1])[0].float().view(3, tokens, 3)
+    rays = token_rays(PRESETS["cpu-bcrl"].pyramid, 4)
     cfg = FlatReadoutConfig(inputs="world", levels=(2,), **kw)
     return FlatReadout(cfg, 12, tokens, levels=3, width=16, token_rays=rays), rays[2]
 
@@ -172,11 +170,11 @@ def test_a_world_readout_learns_a_world_place_across_gazes_where_slots_do_not():
     errors = {}
     for inputs in ("world", "slots"):
         torch.manual_seed(0)
-        readout, _ = _world_readout(hidden=64, token_dim=4) if inputs == "world" else (None, None)
-        if readout is None:
-            readout = FlatReadout(
-                FlatReadoutConfig(levels=(2,), hidden=64, token_dim=4), 12, 16, levels=3, width=16
-            )
+        if inputs == "world":
+            readout, _ = _world_readout(hidden=64, token_dim=4)
+        else:
+            slots = FlatReadoutConfig(levels=(2,), hidden=64, token_dim=4)
+            readout = FlatReadout(slots, 12, 16, levels=3, width=16)
         gaze_in = torch.nn.Linear(3, 16)  # the gaze token a stream would pass
         head = torch.nn.Linear(16, 2)  # (cos, sin) of the world azimuth
         params = [*readout.parameters(), *gaze_in.parameters(), *head.parameters()]
