@@ -20,7 +20,17 @@ TensorDict keys (B = batch, L = levels, R = level side):
   metrics; a policy must not read them).
 - "paused" (B, 1) bool: the first ``paused_steps`` steps of an episode (the eye may search,
   the hand is not supervised). "eye_valid" (B, 1) bool: the step counts for the eye's loss.
+- "target_found" (B, 1) bool: True on the step that ends a target's turn (every
+  ``retarget_steps`` steps, and the episode's last) when its centre is in the eye's full view
+  (the evaluation's exact match); :class:`eyerl.rewards.ExactMatchBonus` pays for it.
 - "action" (B,) int64 index into the action set; "reward", "done", "terminated", "truncated" (B, 1).
+
+Lattice mode (``tables=TableBuilder(...)``, search mode on the gaze lattice): the backbone's
+tokens of every lattice view and the pooled features of every target are computed once
+(:mod:`eyerl.data.lattice`), and observations carry "view_index" (B,) and "target_index" (B,)
+int64 rows of ``env.tables`` instead of "pyramid" and "target_view": no render per step. Policies
+read them through ``make_eye_operator(fort, tables=env.tables)``. Scene-search targets then lie
+on the lattice's target grid with its FOV.
 """
 
 from __future__ import annotations
@@ -39,14 +49,15 @@ from torchrl.envs import EnvBase
 
 from eyerl.data.demos import DemoDataset
 from eyerl.data.frames import FrameSource
+from eyerl.data.lattice import FeatureTables, TableBuilder, TargetSpec, render_target_views, scene_targets
 from eyerl.data.objects import SceneObject, disc_sprite, load_objects, paste_sprite
 from eyerl.data.panoramas import PanoramaError, list_panoramas, load_panorama
 from eyerl.memory import reuse_freed_memory
 from eyerl.render import (
     EquirectTextures,
     FovealPyramid,
-    PinholeCamera,
     gaze_direction,
+    in_view,
     sampler_for,
     wrap_angle,
 )
@@ -185,6 +196,9 @@ class EyeGym(EnvBase):
         seed: seeds the env's generator (``set_seed`` re-seeds).
         frames: demo mode only: a prepared frame source (e.g. one cache shared by envs);
             otherwise one is made per ``config.demos.frames``.
+        tables: search mode on the lattice only: builds (or loads from its cache) the feature
+            tables of the env's panoramas, which then replace per-step rendering (see the
+            module docstring); ``env.tables`` holds them.
     """
 
     def __init__(
@@ -196,6 +210,7 @@ class EyeGym(EnvBase):
         device: torch.device | str = "cpu",
         seed: int = 0,
         frames: FrameSource | None = None,
+        tables: TableBuilder | None = None,
     ):
         super().__init__(batch_size=torch.Size([batch_size]), device=device)
         self.config = cfg = config or EyeGymConfig()
@@ -208,6 +223,10 @@ class EyeGym(EnvBase):
         self.files: list[Path] = []
         self._objects: list[list[SceneObject]] = []  # per texture
         self._texture_panorama: list[int] = []  # texture -> source panorama
+        self.tables: FeatureTables | None = None
+        self._target_offset: Tensor | None = None  # lattice object search: texture -> first row
+        if cfg.mode == "demos" and tables is not None:
+            raise ValueError("EyeGym: feature tables serve search mode (static panoramas) only")
         if cfg.mode == "demos":
             if not isinstance(panoramas, (str, Path, DemoDataset)):
                 raise TypeError("EyeGym: demo mode takes one dataset (a folder or a DemoDataset)")
@@ -220,6 +239,8 @@ class EyeGym(EnvBase):
             if isinstance(panoramas, DemoDataset):
                 raise TypeError("EyeGym: search mode takes panoramas, not a DemoDataset")
             self._load_panoramas(panoramas)
+            if tables is not None:
+                self._build_tables(tables)
         self._make_specs()
         self._state = self._empty_state()
 
@@ -233,6 +254,40 @@ class EyeGym(EnvBase):
         else:
             self._texture_panorama = list(range(len(images)))
         self.textures = EquirectTextures.from_images(images, device=self.device)
+
+    def _build_tables(self, builder: TableBuilder) -> None:
+        cfg, lat = self.config, builder.lattice
+        dyn = cfg.dynamics
+        problems = []
+        if dyn.continuous_start:
+            problems.append("continuous_start must be False (gazes on the lattice)")
+        if any(abs(s / lat.step_deg - round(s / lat.step_deg)) > 1e-9 for s in dyn.action_set.steps_deg):
+            problems.append(f"the action steps {dyn.action_set.steps_deg} must be multiples of the lattice step {lat.step_deg}")
+        if tuple(dyn.elevation_limits_deg) != tuple(lat.elevation_limits_deg):
+            problems.append(f"elevation limits {dyn.elevation_limits_deg} must equal the lattice's {lat.elevation_limits_deg}")
+        if dyn.azimuth_limit_deg < 180:
+            problems.append("azimuth_limit_deg must be 180 (the lattice wraps)")
+        if cfg.task == "scene_search" and tuple(cfg.target_fov_deg) != (lat.target_fov_deg,) * 2:
+            problems.append(f"target_fov_deg must be ({lat.target_fov_deg}, {lat.target_fov_deg}), the lattice's")
+        if builder.pyramid != cfg.pyramid:
+            problems.append("the table builder's pyramid differs from the env's")
+        if problems:
+            raise ValueError("EyeGym: lattice tables need " + "; ".join(problems))
+        specs = self._target_specs(lat) if cfg.task == "object_search" else [scene_targets(lat)] * len(self.textures)
+        names = [self.files[p].name for p in self._texture_panorama]
+        self.tables = builder.build(self.textures, specs, names)
+        if cfg.task == "object_search":
+            counts = torch.tensor([len(o) for o in self._objects])
+            self._target_offset = torch.cumsum(counts, 0) - counts
+
+    def _target_specs(self, lat) -> list[TargetSpec]:
+        """Object search: each texture's objects as target views (their own FOV)."""
+        out = []
+        for objects in self._objects:
+            angles = torch.tensor([(o.azimuth, o.elevation) for o in objects], dtype=torch.float64)
+            radius = torch.tensor([o.radius for o in objects], dtype=torch.float64)
+            out.append(TargetSpec(angles, torch.rad2deg(4 * radius).clamp(10.0, 90.0)))
+        return out
 
     # -- targets ---------------------------------------------------------------------------
 
@@ -264,27 +319,13 @@ class EyeGym(EnvBase):
                 self._texture_panorama.append(i)
         return out
 
-    def _target_views(
-        self, rows: Tensor, direction_angles: Tensor, fov: Tensor, tex_index: Tensor
-    ) -> Tensor:
-        """Render each reset row's target view (a pinhole of its own FOV): reset-time work, one
-        exact render per row since every row has its own camera."""
-        r = self.config.pyramid.resolution
-        views = torch.zeros(len(rows), 3, r, r, device=self.device)
-        for k in range(len(rows)):
-            cam = PinholeCamera(float(fov[k]), r)
-            sampler = sampler_for(cam)
-            az, el = direction_angles[k : k + 1, 0], direction_angles[k : k + 1, 1]
-            views[k] = sampler(self.textures, az, el, tex_index[k : k + 1], exact=True)[0, 0]
-        return views
-
     def _draw_targets(
         self, n: int, gaze: Tensor | None = None
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """(texture index (n,), target angles (n, 2), radius (n,), target-view FOV deg (n,)).
 
         ``gaze`` (n, 2): the gazes that local scene-search targets (``target_offset_deg``) are
-        drawn around."""
+        drawn around. With lattice tables, scene-search targets snap to the target grid."""
         cfg = self.config
         lo, hi = (math.radians(x) for x in cfg.dynamics.elevation_limits_deg)
         if cfg.task == "scene_search":
@@ -299,14 +340,17 @@ class EyeGym(EnvBase):
                 da, de = (math.radians(x) for x in cfg.target_offset_deg)
                 az = wrap_angle(gaze[:, 0] + da * (2 * u[:, 0] - 1))
                 el = (gaze[:, 1] + de * (2 * u[:, 1] - 1)).clamp(lo, hi)
+            if self.tables is not None:
+                sa, se = (math.radians(x) for x in self.tables.lattice.target_step_deg)
+                az = wrap_angle(torch.round(az / sa) * sa)
+                el = (torch.round((el - lo) / se) * se + lo).clamp(lo, hi)
             return tex, torch.stack((az, el), -1), torch.deg2rad(fov) / 2, fov
         tex = torch.randint(len(self.textures), (n,), generator=self.rng)
-        picks = [
-            self._objects[int(t)][
-                int(torch.randint(len(self._objects[int(t)]), (1,), generator=self.rng))
-            ]
-            for t in tex
+        which = [
+            int(torch.randint(len(self._objects[int(t)]), (1,), generator=self.rng)) for t in tex
         ]
+        picks = [self._objects[int(t)][k] for t, k in zip(tex, which, strict=True)]
+        self._drawn_objects = torch.tensor(which, dtype=torch.long)
         angles = torch.tensor([(o.azimuth, o.elevation) for o in picks], dtype=torch.float64)
         radius = torch.tensor([o.radius for o in picks], dtype=torch.float64)
         fov = torch.rad2deg(4 * radius).clamp(10.0, 90.0)
@@ -319,6 +363,12 @@ class EyeGym(EnvBase):
         obs, self.action_spec, self.reward_spec, self.done_spec = eye_specs(
             b, cfg.pyramid, cfg.dynamics.action_set.n, dev
         )
+        obs["target_found"] = Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev)
+        if self.tables is not None:
+            del obs["pyramid"], obs["target_view"]
+            n_views, n_targets = self.tables.views.shape[0], self.tables.targets.shape[0]
+            obs["view_index"] = Categorical(n_views, shape=b, dtype=torch.int64, device=dev)
+            obs["target_index"] = Categorical(n_targets, shape=b, dtype=torch.int64, device=dev)
         if self.demos is not None:
             k = self.demos.K
             obs["demo_joints"] = Unbounded(shape=(*b, 7), dtype=torch.float32, device=dev)
@@ -336,6 +386,8 @@ class EyeGym(EnvBase):
             "target_angles": torch.zeros(n, 2, dtype=torch.float64),
             "target_radius": torch.zeros(n, dtype=torch.float64),
             "target_view": torch.zeros(n, 3, r, r, device=self.device),
+            "target_index": torch.zeros(n, dtype=torch.long),
+            "target_found": torch.zeros(n, dtype=torch.bool),
         }
 
     def _clamp_gaze(self, az: Tensor, el: Tensor) -> tuple[Tensor, Tensor]:
@@ -352,22 +404,29 @@ class EyeGym(EnvBase):
 
     def _observe(self, done: Tensor) -> TensorDict:
         s, dev = self._state, self.device
-        if self.demos is not None:
-            frame = self.demos.frame_at(s["step"])
-            textures, index = self.demos.textures(frame)
+        if self.tables is not None:
+            index = self.tables.lattice.gaze_index(s["texture"], s["azimuth"], s["elevation"])
+            views = {"view_index": index.to(dev), "target_index": s["target_index"].to(dev)}
         else:
-            textures, index = self.textures, s["texture"]
-        pyramid = self.sampler(textures, s["azimuth"], s["elevation"], index)
+            if self.demos is not None:
+                frame = self.demos.frame_at(s["step"])
+                textures, index = self.demos.textures(frame)
+            else:
+                textures, index = self.textures, s["texture"]
+            views = {
+                "pyramid": self.sampler(textures, s["azimuth"], s["elevation"], index),
+                "target_view": s["target_view"],  # never written in place: see _set_target_views
+            }
         angles = torch.stack((s["azimuth"], s["elevation"]), -1)
         target = s["target_angles"]
         paused = (s["step"] < self.config.paused_steps).unsqueeze(-1)
         out = TensorDict(
             {
-                "pyramid": pyramid,
+                **views,
                 "gaze": gaze_direction(s["azimuth"], s["elevation"]).float().to(dev),
                 "gaze_angles": angles.float().to(dev),
                 "proprio": torch.zeros(*self.batch_size, 7, device=dev),
-                "target_view": s["target_view"],  # never written in place: see _set_target_views
+                "target_found": s["target_found"].unsqueeze(-1).to(dev),
                 "target_direction": gaze_direction(target[:, 0], target[:, 1]).float().to(dev),
                 "target_radius": s["target_radius"].float().unsqueeze(-1).to(dev),
                 "paused": paused.to(dev),
@@ -404,6 +463,7 @@ class EyeGym(EnvBase):
             az, el = self._clamp_gaze(az, el)
             s["azimuth"][rows], s["elevation"][rows] = az, el
             s["step"][rows] = 0
+            s["target_found"][rows] = False
             if self.demos is None:
                 tex, angles, radius, fov = self._draw_targets(len(rows), torch.stack((az, el), -1))
                 self._place_targets(rows, tex, angles, radius, fov)
@@ -419,6 +479,15 @@ class EyeGym(EnvBase):
         s["step"] += 1
         done = (s["step"] >= self.config.episode_steps).unsqueeze(-1)
         n = self.config.retarget_steps
+        if self.demos is None:
+            # The evaluation's exact match, on the step that ends a target's turn.
+            ends = done.squeeze(-1) | ((s["step"] % n == 0) if n else torch.zeros_like(done.squeeze(-1)))
+            target = s["target_angles"]
+            seen = in_view(
+                gaze_direction(target[:, 0], target[:, 1]), s["azimuth"], s["elevation"],
+                self.config.pyramid.camera,
+            )  # fmt: skip
+            s["target_found"] = ends & seen
         if self.demos is None and n:
             rows = torch.nonzero((s["step"] % n == 0) & ~done.squeeze(-1)).squeeze(-1)
             if len(rows):
@@ -479,12 +548,26 @@ class EyeGym(EnvBase):
     def _place_targets(
         self, rows: Tensor, textures: Tensor, angles: Tensor, radius: Tensor, fov_deg: Tensor
     ) -> None:
-        """Store ``rows``' targets (panorama, angles rad, radius rad) and render their views."""
+        """Store ``rows``' targets (panorama, angles rad, radius rad) and render their views
+        (with lattice tables: find their rows in the target bank)."""
         s = self._state
         s["texture"][rows] = textures
         s["target_angles"][rows] = angles
         s["target_radius"][rows] = radius
-        self._set_target_views(rows, self._target_views(rows, angles, fov_deg, textures))
+        if self.tables is None:
+            r = self.config.pyramid.resolution
+            views = render_target_views(self.textures, textures, angles, fov_deg, r)
+            self._set_target_views(rows, views)
+        elif self._target_offset is not None:  # object search: the drawn object's entry
+            s["target_index"][rows] = self._target_offset[textures] + self._drawn_objects
+        else:
+            lat = self.tables.lattice
+            if not bool((fov_deg == lat.target_fov_deg).all()):
+                raise ValueError(
+                    f"EyeGym: lattice targets have the tables' FOV {lat.target_fov_deg} deg, got "
+                    f"{sorted(set(fov_deg.tolist()))}"
+                )
+            s["target_index"][rows] = lat.target_index(textures, angles[:, 0], angles[:, 1])
 
     def _set_target_views(self, rows: Tensor, views: Tensor) -> None:
         """Copy-on-write: observations hand out the state's tensor without copying it each step,

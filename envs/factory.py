@@ -10,7 +10,8 @@ from typing import Any, Literal
 import torch
 from torchrl.envs import Compose, InitTracker, RewardSum, TransformedEnv
 
-from eyerl.rewards import AngleReward, TruncatedDistanceReward
+from eyerl.data.lattice import TableBuilder
+from eyerl.rewards import AngleReward, ExactMatchBonus, TruncatedDistanceReward
 
 from .actions import ACTION_SETS, EyeActionSet
 from .eyegym import EyeDynamics, EyeGym, EyeGymConfig, Task
@@ -52,6 +53,8 @@ def make_search_env(
     seed: int = 0,
     *,
     reward: Reward = "truncated_distance",
+    match_bonus: float = 0.0,
+    tables: TableBuilder | None = None,
     **overrides: Any,
 ) -> TransformedEnv:
     """A batched EyeGym for search, with the reward, an episode-return sum and is_init.
@@ -64,11 +67,14 @@ def make_search_env(
         seed: the env's seed.
         reward: "truncated_distance" (paper: 0 outside the eye's full view, linear to 1 at the
             centre) or "angle" (released code: clamp(1 - angle / 50 deg, 0, 1)).
+        match_bonus: added to the reward on the step that ends a target's turn with the target
+            in view (:class:`eyerl.rewards.ExactMatchBonus`); 0 keeps the paper's reward alone.
+        tables: lattice feature tables instead of per-step rendering (see :class:`EyeGym`).
         **overrides: fields of :class:`EyeGymConfig` or :class:`EyeDynamics`, e.g.
             ``episode_steps=100, action_set="release"``.
     """
     config = split_overrides({"task": task, **overrides})
-    env = EyeGym(panoramas, config, batch_size=batch_size, device=device, seed=seed)
+    env = EyeGym(panoramas, config, batch_size=batch_size, device=device, seed=seed, tables=tables)
     if reward == "truncated_distance":
         reward_t: TruncatedDistanceReward | AngleReward = TruncatedDistanceReward(
             config.pyramid.camera, crop_px=config.pyramid.crop_sizes[-1]
@@ -77,4 +83,5 @@ def make_search_env(
         reward_t = AngleReward()
     else:
         raise ValueError(f"reward: {reward!r} is not 'truncated_distance' or 'angle'")
-    return TransformedEnv(env, Compose(InitTracker(), reward_t, RewardSum()))
+    rewards = [reward_t] + ([ExactMatchBonus(match_bonus)] if match_bonus else [])
+    return TransformedEnv(env, Compose(InitTracker(), *rewards, RewardSum()))

@@ -46,3 +46,14 @@ def write_image(path: str | Path, rgb: np.ndarray) -> Path:
     if not ok:
         raise OSError(f"{path}: encoding failed")
     return write_bytes(path, buf.tobytes())
+
+
+def cache_dir() -> Path:
+    """The user cache folder: ``$EYERL_CACHE``, else ``$XDG_CACHE_HOME/eyerl``, else
+    ``~/.cache/eyerl``. Derived data (feature tables, scene sets) lives here, never beside the
+    inputs it came from."""
+    env = os.environ.get("EYERL_CACHE")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "eyerl"

@@ -1,16 +1,28 @@
 """Scene search (the paper's appendix): PPO teaches the eye to find a target view.
 
-Each episode shows the eye a random view of the same panorama (10-65 deg FOV) as its target;
-the truncated-distance reward pays for bringing it into the centre of the eye's view. The same
-loop trains object search (``--task object_search``; recipes/avp_pretrain.py holds its presets).
+Each episode shows the eye a view of the panorama as its target; the truncated-distance reward
+pays for bringing it into the centre of the eye's view. The same loop trains object search
+(``--task object_search``; recipes/avp_pretrain.py holds its presets).
+
+Two paths, one loop:
+
+- ``--preset cpu-search`` (``make demo``): the eye on the gaze lattice reads a feature table
+  (``eyerl.data.lattice``: the backbone's tokens of every lattice view, computed once and
+  cached), so a step is a lookup; a memoryless "similarity" eye trains on flat minibatches of
+  128 envs x 100 steps, on the evaluation's distribution (40-degree targets near the gaze, a
+  new one every 20 steps, the gaze carried on), over mosaics and video frames of real scenes;
+- the render path (``cpu-demo``, ``paper``, ``release``): every step renders the pyramid; a
+  content-keyed cache feeds the backbone (``--tables`` puts these presets on the lattice too).
 
 Usage:
     python recipes/scene_search.py --preset smoke --out runs/smoke
-    python recipes/scene_search.py --preset cpu-demo --out runs/demo
-    python recipes/scene_search.py --preset cpu-demo --out runs/demo --resume   # continue exactly
+    python recipes/scene_search.py --preset cpu-search --out runs/search
+    python recipes/scene_search.py --preset cpu-search --out runs/search --resume   # continue exactly
+    python recipes/scene_search.py --preset paper --tables --random-backbone --device cpu --out runs/p
 
 Writes RUN_DIR/checkpoints/ (rotated; models, optimiser, schedule, collector and RNG state),
-RUN_DIR/log/ (CSV; TensorBoard or W&B with --logger), RUN_DIR/config.json and
+RUN_DIR/log/ (CSV; TensorBoard or W&B with --logger), RUN_DIR/config.json, RUN_DIR/curve.json
+(with ``--curve-every``: exact match on a validation scene set against frames seen) and
 RUN_DIR/rollout.mp4 (the trained eye's view next to the panorama with its gaze path).
 Evaluate with recipes/evaluate.py; recipes/demo.py chains both (``make demo``).
 """
@@ -27,11 +39,15 @@ from typing import Literal
 
 import torch
 from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from eyerl.data import assets_dir
-from eyerl.envs import make_search_env
+from eyerl.data.scenes import TRAIN_PANORAMAS, scene_files
+from eyerl.envs import ACTION_SETS, make_search_env
+from eyerl.eval import SceneSearchProtocol, run_scene_search, summarize
 from eyerl.eval.video import write_search_rollout
+from eyerl.io import write_bytes
 from eyerl.models import PRESETS as MODELS
 from eyerl.models import make_eye_operator
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
@@ -39,13 +55,7 @@ from eyerl.train.checkpoint import Progress, latest, rotation
 from eyerl.train.cli import preset_cli
 from eyerl.train.features import PyramidFeatures
 from eyerl.train.logging import LoggerKind, make_logger
-
-TRAIN = (
-    "jordan_pond_4096x2048.jpg",
-    "venice_sunset_1024x512.hdr",
-    "pedestrian_overpass_1024x512.hdr",
-)
-HELD_OUT = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
+from eyerl.train.tables import quiet_torchrl, search_lattice, table_builder
 
 
 @dataclass(frozen=True)
@@ -58,25 +68,41 @@ class SearchConfig:
     """Scene search (target = a random view) or object search (AVP: named or pasted objects)."""
     reward: Literal["truncated_distance", "angle"] = "truncated_distance"
     """The paper's truncated distance, or the released code's clamp(1 - angle / 50 deg)."""
-    model: Literal["tiny", "cpu-demo", "paper", "release", "no-fovea"] = "cpu-demo"
-    """FoRT preset (its pyramid is the env's)."""
-    panoramas: tuple[Path, ...] = tuple(assets_dir() / n for n in TRAIN)
+    match_bonus: float = 0.0
+    """Added to the reward on the step that ends a target's turn with it in view (0: the paper's)."""
+    model: str = "cpu-demo"
+    """FoRT preset (eyerl.models.PRESETS; its pyramid is the env's)."""
+    random_backbone: bool = False
+    """Random backbone weights (no weights file: smoke tests and speed checks only)."""
+    panoramas: tuple[Path, ...] = tuple(assets_dir() / n for n in TRAIN_PANORAMAS)
     """Training panoramas (the defaults hold out earth_blue_marble and world_map)."""
+    scenes: str | None = None
+    """A named scene set (eyerl.data.scenes.SCENE_SETS, e.g. "train": panoramas, mosaics and
+    video frames) used instead of ``panoramas``."""
     batch_size: int = 16
     episode_steps: int = 100
     iterations: int = 20
     panorama_width: int = 1024
     action_set: Literal["paper", "release"] = "paper"
+    target_fov_deg: tuple[float, float] = (10.0, 65.0)
+    """Scene-search target FOV range (paper: 10 to 65; the evaluation uses 40)."""
     target_offset_deg: tuple[float, float] | None = None
     """None (paper): targets anywhere. (a, e): within +-a deg azimuth, +-e deg elevation of the gaze."""
     retarget_steps: int = 0
     """0 (paper): one target per episode; N: a new target every N steps (the evaluation's protocol)."""
     lattice: bool = True
     """Start gazes on the action lattice, so views repeat and cached features hit."""
+    tables: bool = False
+    """Lattice feature tables instead of rendering (needs ``lattice``; scene-search targets then
+    have one FOV, ``target_fov_deg``'s)."""
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(epochs=4, minibatch_episodes=4, lr=3e-4)
     )
     checkpoint_every: int = 5
+    curve_every: int = 0
+    """Every N iterations, exact match on ``curve_scenes`` (policy, sampled) into curve.json."""
+    curve_scenes: str = "val-mosaics"
+    """Validation scenes for the curve: never the held-out evaluation sets."""
     resume: bool = False
     """Continue from the run directory's latest checkpoint."""
     seed: int = 0
@@ -91,11 +117,23 @@ class SearchConfig:
 
 
 _BASE = SearchConfig()
+_SEARCH = dataclasses.replace(
+    _BASE, model="cpu-search", scenes="train", batch_size=128, episode_steps=100, iterations=80,
+    target_fov_deg=(40.0, 40.0), target_offset_deg=(75.0, 40.0), retarget_steps=20, tables=True,
+    match_bonus=1.0, checkpoint_every=10, curve_every=10,
+    ppo=PPOConfig(gamma=0.95, lmbda=0.9, epochs=3, minibatch_frames=2048, lr=1e-3, entropy_coeff=0.005),
+)  # fmt: skip
 PRESETS: dict[str, SearchConfig] = {
     "smoke": dataclasses.replace(
         _BASE, model="tiny", batch_size=2, episode_steps=8, iterations=2, panorama_width=256,
         ppo=PPOConfig(epochs=1, minibatch_episodes=1), checkpoint_every=1,
     ),
+    "smoke-search": dataclasses.replace(
+        _SEARCH, model="tiny-search", scenes="smoke", batch_size=4, episode_steps=8, iterations=2,
+        panorama_width=256, retarget_steps=4, checkpoint_every=1, curve_every=1, curve_scenes="smoke",
+        ppo=dataclasses.replace(_SEARCH.ppo, epochs=1, minibatch_frames=8),
+    ),
+    "cpu-search": _SEARCH,
     "cpu-demo": _BASE,
     "paper": dataclasses.replace(
         _BASE, model="paper", episode_steps=130, iterations=3000, panorama_width=2048,
@@ -108,37 +146,66 @@ PRESETS: dict[str, SearchConfig] = {
 }  # fmt: skip
 
 
-def make_env(cfg: SearchConfig, fort):
+def make_fort(cfg: SearchConfig):
+    model = MODELS[cfg.model]
+    if cfg.random_backbone:
+        model = dataclasses.replace(
+            model, backbone=dataclasses.replace(model.backbone, pretrained=False)
+        )
+    return dataclasses.replace(model, n_actions=ACTION_SETS[cfg.action_set].n).setup()
+
+
+def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episode_steps=None):
+    """The training env (or, with ``panoramas``, one over other scenes, e.g. for the curve)."""
+    files = panoramas or (scene_files(cfg.scenes, cfg.panorama_width) if cfg.scenes else list(cfg.panoramas))
+    tables = None
+    if cfg.tables:
+        lattice = search_lattice(ACTION_SETS[cfg.action_set], cfg.target_fov_deg[0])
+        tables = table_builder(fort, lattice)
     env = make_search_env(
-        list(cfg.panoramas), batch_size=cfg.batch_size, task=cfg.task, reward=cfg.reward, device=cfg.device,
-        seed=cfg.seed, pyramid=fort.config.pyramid, episode_steps=cfg.episode_steps,
+        files, batch_size=batch_size or cfg.batch_size, task=cfg.task, reward=cfg.reward, device=cfg.device,
+        seed=cfg.seed, pyramid=fort.config.pyramid, episode_steps=episode_steps or cfg.episode_steps,
         panorama_width=cfg.panorama_width, action_set=cfg.action_set, continuous_start=not cfg.lattice,
         target_offset_deg=cfg.target_offset_deg, retarget_steps=cfg.retarget_steps,
+        target_fov_deg=cfg.target_fov_deg, match_bonus=cfg.match_bonus, tables=tables,
     )  # fmt: skip
-    bb = fort.backbone
-    env.append_transform(PyramidFeatures(bb, bb.grid * bb.grid, bb.channels))
+    if tables is None:
+        bb = fort.backbone
+        env.append_transform(PyramidFeatures(bb, bb.grid * bb.grid, bb.channels))
     return env
+
+
+def make_eye(fort, env):
+    """The eye's ActorValueOperator, reading whatever the env emits (table rows or features)."""
+    tables = env.base_env.tables
+    return make_eye_operator(fort, precomputed_features=tables is None, tables=tables)
 
 
 def main(cfg: SearchConfig) -> Path:
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
+    quiet_torchrl()
     torch.manual_seed(cfg.seed)
+    readout = MODELS[cfg.model].eye.readout
+    if cfg.ppo.minibatch_frames and (readout is None or readout.mode != "head"):
+        raise ValueError(f"--ppo.minibatch-frames: the {cfg.model!r} eye has a memory; use 0")
     cfg.out.mkdir(parents=True, exist_ok=True)
     (cfg.out / "config.json").write_text(
         json.dumps({"recipe": "scene_search", **_jsonable(cfg)}, indent=2)
     )
 
-    # The model, the env (sharing the model's frozen backbone for its feature cache), the learner.
-    fort = dataclasses.replace(MODELS[cfg.model], n_actions=_n_actions(cfg)).setup().to(cfg.device)
+    # The model, the env (its feature tables or cache built with the model's frozen backbone),
+    # the learner.
+    fort = make_fort(cfg).to(cfg.device)
     env = make_env(cfg, fort)
-    eye = make_eye_operator(fort, precomputed_features=True)  # the env's feature cache feeds it
+    eye = make_eye(fort, env)
     actor = eye.get_policy_operator()
     learner = PPOLearner.shared(eye, cfg.ppo, total_iterations=cfg.iterations)  # one trunk pass
     frames = cfg.batch_size * cfg.episode_steps  # whole, aligned episodes per batch
     collector = Collector(
         env, actor, frames_per_batch=frames, total_frames=-1, reset_at_each_iter=True
     )
+    curve = Curve(cfg, fort) if cfg.curve_every else None
 
     # Checkpoints: everything needed to continue exactly.
     progress = Progress(iteration=0)
@@ -154,7 +221,7 @@ def main(cfg: SearchConfig) -> Path:
         ckpt.load(latest(cfg.out))
     logger = make_logger(cfg.logger, cfg.out / "log", exp_name=cfg.task)
 
-    # The loop: collect whole episodes, update the eye, log, checkpoint.
+    # The loop: collect whole episodes, update the eye, log, checkpoint, measure the curve.
     start = progress["iteration"]
     bar = tqdm(total=cfg.iterations, initial=start, desc=cfg.task.replace("_", " "), unit="it")
     batches = iter(collector)
@@ -167,12 +234,17 @@ def main(cfg: SearchConfig) -> Path:
         gc.collect()  # the batch's TensorDicts sit in reference cycles: free them now, not GBs later
         metrics["reward"] = reward
         metrics["frames_per_s"] = frames / (time.perf_counter() - t0)
+        if curve is not None and ((it + 1) % cfg.curve_every == 0 or it + 1 == cfg.iterations):
+            metrics["val_exact_match"] = curve.measure(frames=(it + 1) * frames)
         for key, value in metrics.items():
             logger.log_scalar(key, value, step=it)
         progress["iteration"] = it + 1
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations:
             rotate.save(ckpt, step=it + 1)
-        bar.set_postfix(reward=f"{metrics['reward']:.3f}", fps=f"{metrics['frames_per_s']:.0f}")
+        bar.set_postfix(
+            reward=f"{metrics['reward']:.3f}", fps=f"{metrics['frames_per_s']:.0f}",
+            **({"val_match": f"{curve.last:.2f}"} if curve is not None and curve.points else {}),
+        )  # fmt: skip
         bar.update()
     bar.close()
     if cfg.video:  # before shutdown, which closes the env
@@ -181,10 +253,45 @@ def main(cfg: SearchConfig) -> Path:
     return latest(cfg.out)
 
 
-def _n_actions(cfg: SearchConfig) -> int:
-    from eyerl.envs import ACTION_SETS
+class Curve:
+    """Exact match of the scene-search protocol on validation scenes, against frames seen,
+    written to RUN_DIR/curve.json after every point (with the random walk's, measured once)."""
 
-    return ACTION_SETS[cfg.action_set].n
+    def __init__(self, cfg: SearchConfig, fort):
+        self.path = cfg.out / "curve.json"
+        protocol = SceneSearchProtocol()
+        files = scene_files(cfg.curve_scenes, cfg.panorama_width)
+        steps = 24 * protocol.steps_per_target
+        self.env = make_env(cfg, fort, files, batch_size=len(files), episode_steps=steps)
+        self.fort, self.protocol = fort, protocol
+        old = json.loads(self.path.read_text()) if cfg.resume and self.path.exists() else {}
+        self.points: list[list[float]] = old.get("points", [])
+        self.random_walk = old.get("random_walk")
+        if self.random_walk is None:
+            self.random_walk = self._exact(None)
+
+    @property
+    def last(self) -> float:
+        return self.points[-1][1]
+
+    def _exact(self, policy) -> float:
+        gen = torch.Generator().manual_seed(0)
+        rng = self.env.base_env.rng.get_state()
+        self.env.base_env.rng.manual_seed(0)
+        with set_exploration_type(ExplorationType.RANDOM):
+            trace = run_scene_search(self.env, policy, self.protocol, generator=gen)
+        self.env.base_env.rng.set_state(rng)
+        return summarize(trace)["exact_match"]
+
+    def measure(self, frames: int) -> float:
+        policy = make_eye(self.fort, self.env).get_policy_operator()
+        state = torch.random.get_rng_state()  # sampled actions must not shift training's stream
+        value = self._exact(policy)
+        torch.random.set_rng_state(state)
+        self.points.append([float(frames), value])
+        obj = {"points": self.points, "random_walk": self.random_walk, "x": "frames", "y": "exact_match"}
+        write_bytes(self.path, json.dumps(obj, indent=2).encode())
+        return value
 
 
 def _jsonable(cfg) -> dict:

@@ -37,3 +37,13 @@ def world_map() -> torch.Tensor:
 @pytest.fixture(scope="session")
 def axes_cube() -> torch.Tensor:
     return load_panorama(assets_dir() / "axes_cube_1024x512.png")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def user_cache(tmp_path_factory) -> Path:
+    """Tests write derived data (feature tables, scene sets) to a fresh cache, never the user's."""
+    import os
+
+    path = tmp_path_factory.mktemp("eyerl_cache")
+    os.environ["EYERL_CACHE"] = str(path)
+    return path

@@ -1,23 +1,21 @@
-"""Object search: how often and how fast the eye finds an object that starts behind it.
+"""Object search with the paper's protocol: the eye starts looking away and must fixate the object.
 
 Each environment of an object-search EyeGym (``make_search_env(task="object_search")``) is one
 trial: its reset picks a panorama and one of its objects (a sidecar object, or a sprite pasted
-at a known direction), then the protocol turns the eye away from the object, to an azimuth
-180 +- ``away_jitter_deg`` degrees from it and an elevation within +- ``start_elevation_deg``.
-The eye then has ``budget`` steps. The object is *found* at the first step whose gaze has the
-object's centre inside the crop of pyramid level ``found_level`` (0 = the fovea): the eye is
-looking at it, not merely seeing it somewhere in its wide view.
+at a known direction). The protocol (the paper's real-robot towel search, in simulation):
 
-Metrics: success (found within the budget), mean steps to find (over the trials that found
-it), and the same in seconds at the eye's control period ``step_seconds``. A random walk
-(uniform actions) is the baseline. Angles are radians inside, degrees in the protocol.
+- **start**: the eye looks away from the object: its azimuth is the object's plus an offset
+  drawn uniformly from +-[70, 150] degrees (either side, so the object is outside the eye's
+  full view, whose half-width is about 52 degrees), its elevation within +-15 degrees of the
+  horizon;
+- **budget**: 45 steps (3 s at the EyeGym's 15 Hz);
+- **success**: a *fixation*: the object's centre inside the fovea crop (pyramid level 0) on 5
+  consecutive steps. A fly-past that sees it for fewer steps does not count;
+- **time**: the step the fixation starts (the gaze arrives), in seconds at the 15 Hz control
+  period; the paper reports 87% success and 1.8 s mean search time on the real robot.
 
-Reach: the object starts 135-225 degrees away, and the paper's action set turns the eye 10
-degrees a step, so a 20-step budget leaves no time to explore. Even a searcher that turns
-straight towards the object from the first step needs 14-23 steps. One that cannot see the
-object, and so picks a side at random, succeeds in about 60% of trials at most. Success near 1
-needs a policy that knows the side from the scene (the oracle in the tests reads the target
-direction: 1.0 in 15 mean steps), larger steps (the release action set), or a larger budget.
+A random walk (uniform actions) is the baseline. Angles are radians inside, degrees in the
+protocol.
 """
 
 from __future__ import annotations
@@ -38,39 +36,48 @@ Policy = Callable[[TensorDictBase], TensorDictBase]
 
 @dataclass(frozen=True)
 class ObjectSearchProtocol:
-    """Start gazes, budget and what counts as found.
+    """Start gazes, budget and what counts as found (defaults: the paper's protocol).
 
     Args:
-        budget: steps the eye gets per trial.
-        away_jitter_deg: start azimuth = object azimuth + 180 deg + U(-j, j).
+        budget: steps the eye gets per trial (45: 3 s at 15 Hz).
+        away_deg: (min, max) azimuth offset of the start gaze from the object, either side.
         start_elevation_deg: start elevation drawn uniformly within +- this of the horizon.
         found_level: the pyramid level whose centred crop must hold the object's centre
             (0 = the fovea, -1 = the eye's full view).
+        fixation_steps: consecutive steps the object must stay in that crop.
         step_seconds: the eye's control period, for times in seconds (the paper's EyeGym: 15 Hz).
     """
 
-    budget: int = 20
-    away_jitter_deg: float = 45.0
+    budget: int = 45
+    away_deg: tuple[float, float] = (70.0, 150.0)
     start_elevation_deg: float = 15.0
     found_level: int = 0
+    fixation_steps: int = 5
     step_seconds: float = 1 / 15
 
     def __post_init__(self) -> None:
-        if self.budget < 1 or not 0 <= self.away_jitter_deg < 90 or self.step_seconds <= 0:
+        lo, hi = self.away_deg
+        if (
+            self.budget < 1
+            or not 0 <= lo <= hi <= 180
+            or self.step_seconds <= 0
+            or not 1 <= self.fixation_steps <= self.budget
+        ):
             raise ValueError(
-                f"ObjectSearchProtocol: need budget >= 1, 0 <= away_jitter_deg < 90 and "
-                f"step_seconds > 0, got {self}"
+                f"ObjectSearchProtocol: need budget >= 1, 0 <= away_deg min <= max <= 180, "
+                f"1 <= fixation_steps <= budget and step_seconds > 0, got {self}"
             )
 
 
 @dataclass
 class ObjectSearchTrace:
-    """Per trial (env row): when the object was found, where it was and the gaze path.
+    """Per trial (env row): when the object was fixated, where it was and the gaze path.
 
-    ``found_step`` (B,) int64 is the first step (1..budget) with the object in the found crop,
-    0 if it already was at the start, -1 if it was never found. ``target`` (B, 2) and ``path``
-    (B, budget + 1, 2) are (azimuth, elevation) in radians; ``texture`` (B,) is the env's
-    texture index of each trial's panorama.
+    ``found_step`` (B,) int64 is the step (0..budget) at which the first fixation starts (the
+    object in the found crop on ``fixation_steps`` consecutive steps from there, all within the
+    budget), -1 if there was none. ``target`` (B, 2) and ``path`` (B, budget + 1, 2) are
+    (azimuth, elevation) in radians; ``texture`` (B,) is the env's texture index of each
+    trial's panorama.
     """
 
     found_step: Tensor
@@ -86,11 +93,24 @@ class ObjectSearchTrace:
 def away_gazes(
     target: Tensor, protocol: ObjectSearchProtocol, generator: torch.Generator
 ) -> Tensor:
-    """(B, 2) start gazes (rad) facing away from targets (B, 2) (azimuth, elevation) rad."""
-    u = torch.rand(len(target), 2, generator=generator, dtype=torch.float64) * 2 - 1
-    az = wrap_angle(target[:, 0] + math.pi + u[:, 0] * math.radians(protocol.away_jitter_deg))
-    el = u[:, 1] * math.radians(protocol.start_elevation_deg)
+    """(B, 2) start gazes (rad) looking away from targets (B, 2) (azimuth, elevation) rad: an
+    azimuth offset uniform in +-[min, max] ``away_deg``, a random side each."""
+    u = torch.rand(len(target), 3, generator=generator, dtype=torch.float64)
+    lo, hi = (math.radians(x) for x in protocol.away_deg)
+    side = torch.where(u[:, 2] < 0.5, -1.0, 1.0).double()
+    az = wrap_angle(target[:, 0] + side * (lo + u[:, 0] * (hi - lo)))
+    el = (2 * u[:, 1] - 1) * math.radians(protocol.start_elevation_deg)
     return torch.stack((az, el), -1)
+
+
+def first_fixation(in_sight: Tensor, steps: int) -> Tensor:
+    """(B,) first step t of ``in_sight`` (B, T) with ``steps`` True values from t on; -1 if none."""
+    b, t = in_sight.shape
+    if t < steps:
+        return torch.full((b,), -1, dtype=torch.long)
+    runs = in_sight.long().unfold(1, steps, 1).sum(-1) == steps  # (B, T - steps + 1)
+    first = torch.where(runs.any(1), runs.long().argmax(1), -1)
+    return first
 
 
 def run_object_search(
@@ -128,19 +148,21 @@ def run_object_search(
         gaze = base.gaze_angles()
         return in_view(target_dir, gaze[:, 0], gaze[:, 1], camera, crop_px=crop_px)
 
-    found_step = torch.where(in_sight(), 0, -1)
+    seen = [in_sight()]
     path = [base.gaze_angles().clone()]
-    for t in range(1, protocol.budget + 1):
+    for _ in range(protocol.budget):
         td = eye_step(env, td, policy, generator)
         path.append(base.gaze_angles().clone())
-        found_step = torch.where((found_step < 0) & in_sight(), t, found_step)
+        seen.append(in_sight())
+    found_step = first_fixation(torch.stack(seen, 1), protocol.fixation_steps)
     return ObjectSearchTrace(found_step, target, torch.stack(path, 1), base.texture_index())
 
 
 def summarize_object_search(
     trace: ObjectSearchTrace, protocol: ObjectSearchProtocol = ObjectSearchProtocol()
 ) -> dict[str, float]:
-    """Success rate, and mean steps and seconds to find over the successful trials (NaN if none)."""
+    """Success rate (a fixation within the budget), and mean steps and seconds to the
+    fixation's start over the successful trials (NaN if none)."""
     found = trace.found
     steps = float(trace.found_step[found].double().mean()) if bool(found.any()) else float("nan")
     return {
@@ -151,7 +173,7 @@ def summarize_object_search(
 
 
 def success_by_step(trace: ObjectSearchTrace, budget: int) -> Tensor:
-    """(budget + 1,) share of trials that have found their object by step 0, 1, ..., budget."""
+    """(budget + 1,) share of trials whose fixation has started by step 0, 1, ..., budget."""
     steps = torch.arange(budget + 1)
     return (
         ((trace.found_step[None] >= 0) & (trace.found_step[None] <= steps[:, None]))
@@ -181,6 +203,7 @@ __all__ = [
     "ObjectSearchProtocol",
     "ObjectSearchTrace",
     "away_gazes",
+    "first_fixation",
     "oracle_policy",
     "run_object_search",
     "success_by_step",

@@ -23,7 +23,8 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
-from eyerl.render import PinholeCamera, in_view, sampler_for
+from eyerl.data.lattice import render_target_views
+from eyerl.render import in_view
 from eyerl.render.geometry import R_world_camera
 
 Policy = Callable[[TensorDictBase], TensorDictBase]
@@ -146,11 +147,10 @@ def run_scene_search(
         exact[:, k] = view_contains(gaze, target.expand(b, 2), fov, camera)
         if featurizer is not None:
             r = cfg.pyramid.resolution
-            cam = PinholeCamera(protocol.target_fov_deg, r)
-            current = sampler_for(cam)(base.textures, gaze[:, 0], gaze[:, 1], textures, exact=True)[
-                :, 0
-            ]
-            f_now, f_target = featurizer(current), featurizer(td["target_view"])
+            fov_deg = torch.full((b,), protocol.target_fov_deg, dtype=torch.float64)
+            current = render_target_views(base.textures, textures, gaze, fov_deg, r)
+            wanted = render_target_views(base.textures, textures, target.expand(b, 2), fov_deg, r)
+            f_now, f_target = featurizer(current), featurizer(wanted)
             sim[:, k] = torch.nn.functional.cosine_similarity(f_now, f_target, dim=-1).cpu()
     return SearchTrace(exact, sim, torch.stack(path, 1))
 

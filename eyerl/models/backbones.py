@@ -147,10 +147,13 @@ class EfficientNetLite0Features(nn.Module):
     """EfficientNet-Lite0 up to its stride-16 stage: (N, 3, H, W) -> (N, H/16, W/16, 112)."""
 
     stride, channels, stages = 16, 112, 11
+    #: Depthwise convolutions run ~1.6x faster on CPU in channels-last layout (same results
+    #: to 4e-5, and batch-invariant: a crop's tokens never depend on its batch).
+    channels_last = True
 
     def __init__(self, net: Any):
         super().__init__()
-        self.net = net
+        self.net = net.to(memory_format=torch.channels_last)
 
     def forward(self, x: Float[Tensor, "N 3 H W"]) -> Float[Tensor, "N h w C"]:
         net = self.net
@@ -244,6 +247,8 @@ class FrozenBackbone(nn.Module):
     def forward(self, images: Float[Tensor, "N 3 R R"]) -> Float[Tensor, "N G2 C"]:
         """Tokens of each crop, row-major over the G x G grid, float32."""
         x = (images - self.mean) / self.std
+        if getattr(self.extractor, "channels_last", False):
+            x = x.contiguous(memory_format=torch.channels_last)
         outs = []
         with torch.autocast("cuda", torch.bfloat16, enabled=x.is_cuda):
             for part in x.split(self.config.chunk):

@@ -21,7 +21,8 @@ Two modes, one set of weights:
 
 Both give the same outputs (tested to 1e-5 in fp32). Observation keys read: "pyramid"
 (..., L, 3, R, R) in [0, 1] or precomputed "pyramid_features" (..., L, G*G, C); "gaze" (..., 3);
-"proprio" (..., 7); optional "target_view" (..., 3, R, R) and "is_init" (..., 1).
+"proprio" (..., 7); optional "target_view" (..., 3, R, R) or its precomputed pooled
+"target_features" (..., C), and "is_init" (..., 1).
 """
 
 from __future__ import annotations
@@ -186,12 +187,15 @@ class Stream(nn.Module):
         features: Float[Tensor, "n L G2 C"],
         base: Float[Tensor, "*B 3 D"],
         gaze: Float[Tensor, "*B 3"] | None = None,
+        target: Float[Tensor, "*B C"] | None = None,
     ) -> Float[Tensor, "*B D"]:
         """The readout's (D,) vector per step; n = prod(*B) steps, in ``base``'s order."""
         assert self.readout is not None
         lead = base.shape[:-2]
         flat_gaze = None if gaze is None else gaze.reshape(-1, 3)
-        return self.readout(features, base.reshape(-1, *base.shape[-2:]), flat_gaze).view(*lead, -1)
+        flat_target = None if target is None else target.reshape(-1, target.shape[-1])
+        flat_base = base.reshape(-1, *base.shape[-2:])
+        return self.readout(features, flat_base, flat_gaze, flat_target).view(*lead, -1)
 
     def inputs(self, base: Float[Tensor, "*B n_base D"]) -> Float[Tensor, "*B M D"]:
         q = self.query.expand(*base.shape[:-2], self.n_queries, -1)
@@ -348,10 +352,15 @@ class FoRT(nn.Module):
         base = self._base(obs, getattr(self.config, name), target)
         if stream.readout_mode is None:
             return base
-        r = stream.read(feats, base, obs.get("gaze"))
+        r = stream.read(feats, base, obs.get("gaze"), target)
         if stream.skips_blocks:
             return stream.norm(r)
         return torch.cat((base, r.unsqueeze(-2)), -2)
+
+    def memoryless(self, streams: tuple[str, ...]) -> bool:
+        """True when every one of ``streams`` reads only its step's inputs ("head" readouts):
+        steps are then independent (flat minibatches, chunked evaluation, no step memory)."""
+        return not self._needs_images(streams)
 
     def _needs_images(self, streams: tuple[str, ...]) -> bool:
         return any(not getattr(self, name).skips_blocks for name in streams)
@@ -386,7 +395,10 @@ class FoRT(nn.Module):
         return out
 
     def _sequence_target(self, obs: TensorDictBase, is_init: Tensor) -> Tensor | None:
-        """Pooled target features (B, T, C), running the backbone once per run of equal views."""
+        """Pooled target features (B, T, C), running the backbone once per run of equal views
+        (or read from "target_features" where a feature table gave them)."""
+        if "target_features" in obs.keys():
+            return obs.get("target_features")
         if "target_view" not in obs.keys():
             return None
         views = obs.get("target_view")
@@ -444,6 +456,8 @@ class FoRT(nn.Module):
         return out, state
 
     def _step_target(self, obs: TensorDictBase, state: StepState, init: Tensor) -> Tensor | None:
+        if "target_features" in obs.keys():
+            return obs.get("target_features")
         if "target_view" not in obs.keys():
             return None
         views = obs.get("target_view")

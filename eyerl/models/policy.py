@@ -17,15 +17,27 @@ later on: sample whole, aligned episodes (frames_per_batch = B x episode length)
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torch import Tensor
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
 
 from eyerl.models.fort import FoRT, StepState
 
 OBSERVATION_KEYS = ["pyramid", "gaze", "proprio", "target_view", "is_init"]
+TABLE_KEYS = ["view_index", "target_index", "gaze", "proprio", "is_init"]
 STREAM_KEYS = {"eye": "eye_hidden", "hand": "hand_chunk"}
+
+
+class FeatureLookup(Protocol):
+    """Feature tables an env on the gaze lattice indexes (``eyerl.data.lattice.FeatureTables``)."""
+
+    def lookup(self, view_index: Tensor, target_index: Tensor) -> tuple[Tensor, Tensor]:
+        """(n,) rows -> view tokens (n, L, G2, C) and pooled target features (n, C), float32."""
+        ...
 
 
 class FoRTTrunk(TensorDictModuleBase):
@@ -35,11 +47,21 @@ class FoRTTrunk(TensorDictModuleBase):
         fort: the model (shared by every trunk built on it).
         streams: which of "eye" and "hand" to run; the image tokens are computed once for all.
 
-    "target_view", "is_init" and "pyramid_features" are optional inputs.
+    "target_view", "is_init" and "pyramid_features" are optional inputs. With ``tables`` the
+    trunk reads an env's lattice indices ("view_index", "target_index") and looks the features
+    up, so collected batches hold indices, not features. A memoryless trunk (every stream a
+    "head" readout) runs any batch shape as independent steps, ``chunk`` steps per call (GAE's
+    [B, T + 1] call then never holds every step's tokens at once).
     """
 
     def __init__(
-        self, fort: FoRT, streams: tuple[str, ...] = ("eye",), *, precomputed_features: bool = False
+        self,
+        fort: FoRT,
+        streams: tuple[str, ...] = ("eye",),
+        *,
+        precomputed_features: bool = False,
+        tables: FeatureLookup | None = None,
+        chunk: int = 4096,
     ):
         super().__init__()
         if not streams or set(streams) - set(STREAM_KEYS):
@@ -47,10 +69,15 @@ class FoRTTrunk(TensorDictModuleBase):
                 f"FoRTTrunk: streams must be a non-empty subset of {tuple(STREAM_KEYS)}"
             )
         self.fort, self.streams = fort, streams
+        self.tables, self.chunk = tables, chunk
+        self.memoryless = fort.memoryless(streams)
         # With precomputed features (an env transform writes "pyramid_features"), the trunk reads
         # those instead of the raw pyramid: callers that select in_keys (GAE) then pass them on.
         keys = list(OBSERVATION_KEYS)
-        self.in_keys = ["pyramid_features", *keys[1:]] if precomputed_features else keys
+        if tables is not None:
+            self.in_keys = list(TABLE_KEYS)
+        else:
+            self.in_keys = ["pyramid_features", *keys[1:]] if precomputed_features else keys
         self.out_keys = [STREAM_KEYS[s] for s in streams]
         self.state: StepState | None = None
 
@@ -58,7 +85,48 @@ class FoRTTrunk(TensorDictModuleBase):
         """Forget the step-mode memory (the next step starts fresh in every row)."""
         self.state = None
 
+    def _lookup(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """A shallow copy with "pyramid_features" and "target_features" from the tables (the
+        caller's tensordict, e.g. a collected batch, never stores them)."""
+        assert self.tables is not None
+        obs = tensordict.copy()
+        lead = tensordict.batch_size
+        feats, target = self.tables.lookup(
+            tensordict.get("view_index").reshape(-1), tensordict.get("target_index").reshape(-1)
+        )
+        obs.set("pyramid_features", feats.reshape(*lead, *feats.shape[1:]))
+        obs.set("target_features", target.reshape(*lead, target.shape[-1]))
+        return obs
+
+    def _independent_steps(self, tensordict: TensorDictBase) -> dict:
+        """Memoryless streams: every step on its own, in chunks of ``chunk`` steps."""
+        lead = tensordict.batch_size
+        flat = tensordict.reshape(-1)
+        parts: dict[str, list] = {k: [] for k in self.out_keys}
+        for start in range(0, max(flat.shape[0], 1), self.chunk):
+            obs = flat[start : start + self.chunk]
+            if self.tables is not None:
+                obs = self._lookup(obs)
+            out, _ = self.fort.step(obs, None, self.streams)
+            for key in self.out_keys:
+                parts[key].append(out[key])
+        return {k: torch.cat(v).reshape(*lead, *v[0].shape[1:]) for k, v in parts.items()}
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.memoryless:
+            for key, value in self._independent_steps(tensordict).items():
+                tensordict.set(key, value)
+            return tensordict
+        if self.tables is not None:
+            obs = self._lookup(tensordict)
+            for key, value in self._run(obs).items():
+                tensordict.set(key, value)
+            return tensordict
+        for key, value in self._run(tensordict).items():
+            tensordict.set(key, value)
+        return tensordict
+
+    def _run(self, tensordict: TensorDictBase) -> dict:
         ndim = tensordict.get("gaze").ndim
         if ndim == 2:
             out, self.state = self.fort.step(tensordict, self.state, self.streams)
@@ -68,13 +136,15 @@ class FoRTTrunk(TensorDictModuleBase):
             raise ValueError(
                 f"FoRTTrunk: expected (B, 3) or (B, T, 3) 'gaze', got {tuple(tensordict.get('gaze').shape)}"
             )
-        for key in self.out_keys:
-            tensordict.set(key, out[key])
-        return tensordict
+        return {key: out[key] for key in self.out_keys}
 
 
 def make_eye_operator(
-    fort: FoRT, *, with_hand: bool = False, precomputed_features: bool = False
+    fort: FoRT,
+    *,
+    with_hand: bool = False,
+    precomputed_features: bool = False,
+    tables: FeatureLookup | None = None,
 ) -> ActorValueOperator:
     """The eye as an ActorValueOperator: shared trunk, Categorical actor over the eye actions
     ("logits" -> "action" (...,) int64 and "action_log_prob"), value head ("state_value" (..., 1)).
@@ -82,10 +152,11 @@ def make_eye_operator(
     ``with_hand`` also runs the hand in the trunk (deployment: one backbone pass for both).
     ``precomputed_features`` reads "pyramid_features" (written by an env transform such as
     ``eyerl.train.features.PyramidFeatures``) instead of running the backbone on "pyramid".
+    ``tables`` reads a lattice env's "view_index" and "target_index" instead (the env's
+    ``tables``: ``EyeGym(..., tables=TableBuilder(...))``).
     """
-    trunk = FoRTTrunk(
-        fort, ("eye", "hand") if with_hand else ("eye",), precomputed_features=precomputed_features
-    )
+    streams = ("eye", "hand") if with_hand else ("eye",)
+    trunk = FoRTTrunk(fort, streams, precomputed_features=precomputed_features, tables=tables)
     logits = TensorDictModule(fort.eye_logits, in_keys=["eye_hidden"], out_keys=["logits"])
     actor = ProbabilisticActor(
         logits,

@@ -22,7 +22,14 @@
   token half the time in training (paper 0.1): without it the hand must read the target to
   place its absolute chunks, so it learns to look from every step with the target in view;
   "cpu-bcrl-no-fovea" is its non-foveal ablation (one full-frame level at 112: 49 tokens);
-- "tiny": a random tiny ViT over 2 x 32 crops, width 32: for tests.
+- "cpu-search": scene and object search on two CPU cores: EfficientNet-Lite0 over the released
+  3 crops at 64 px (4 x 4 tokens a level; 112 px costs 3x the table-building time), read by a
+  memoryless eye through a "similarity" readout: each token's cosine similarity to the
+  target's pooled feature, by position, into a 2 x 256 MLP. The comparison an attention eye
+  has to discover from reward is its input, so it trains from a lattice feature table at
+  thousands of frames per second (recipes/scene_search.py --preset cpu-search);
+- "tiny": a random tiny ViT over 2 x 32 crops, width 32: for tests ("tiny-search": with the
+  "cpu-search" eye).
 """
 
 from __future__ import annotations
@@ -72,6 +79,19 @@ PRESETS: dict[str, FoRTConfig] = {
         eye=dataclasses.replace(_PAPER.eye, depth=2),
         hand=dataclasses.replace(_PAPER.hand, depth=2),
     ),
+    "cpu-search": dataclasses.replace(
+        _PAPER,
+        backbone=BackboneConfig("efficientnet_lite0"),
+        pyramid=dataclasses.replace(PYRAMID_PRESETS["release"], resolution=64),
+        width=64,
+        heads=4,
+        rope=RoPEConfig(axes=(4, 6, 6)),
+        eye=StreamConfig(
+            depth=1, window=1, readout=FlatReadoutConfig(inputs="similarity", hidden=256)
+        ),
+        hand=StreamConfig(depth=1, window=1),
+        chunk=1,
+    ),
     "cpu-bcrl": _CPU_BCRL,
     "cpu-bcrl-no-fovea": dataclasses.replace(
         _CPU_BCRL, pyramid=dataclasses.replace(PYRAMID_PRESETS["no-fovea"], resolution=112)
@@ -88,6 +108,9 @@ PRESETS: dict[str, FoRTConfig] = {
         chunk=6,
     ),
 }
+PRESETS["tiny-search"] = dataclasses.replace(
+    PRESETS["tiny"], eye=PRESETS["cpu-search"].eye, hand=StreamConfig(depth=1, window=1), chunk=1
+)
 
 
 def parameter_counts(model: FoRT | FoRTConfig) -> dict[str, int]:

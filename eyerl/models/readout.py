@@ -21,6 +21,12 @@ Per step, with L levels of G2 = G * G backbone tokens of C channels and model wi
      direction it attends to (the token rays turned by the gaze), the attended projection and
      its score's log-sum-exp: (levels * heads * (3 + token_dim + 1),). Where a thing is in the
      world then reads the same from every gaze that sees it;
+   - ``"similarity"``: the target-vs-view comparison made explicit, for search: per level and
+     token, the cosine similarity s between the step's pooled target feature (C,) and the raw
+     token (C,), and s minus the level's maximum, laid out by token position:
+     (levels * G2 * 2,). Parameter-free, so the MLP starts from *where the view looks like the
+     target*, which an attention eye otherwise has to discover from reward alone (steps 1-2 do
+     not apply);
 3. that is concatenated with the stream's non-image tokens of the step (gaze, proprio and
    target tokens, 3 * D, from the shared tokenisers; the proprio token is the one the stream's
    proprio dropout acts on) and mapped by an MLP ``[Linear, GELU] x depth, Linear`` to (D,).
@@ -47,7 +53,7 @@ from torch import Tensor, nn
 from eyerl.render.geometry import R_world_camera, direction_to_angles
 
 ReadoutMode = Literal["head", "token"]
-ReadoutInputs = Literal["slots", "world"]
+ReadoutInputs = Literal["slots", "world", "similarity"]
 
 
 @dataclass(frozen=True)
@@ -60,8 +66,10 @@ class FlatReadoutConfig:
     hidden: MLP hidden width H.
     depth: MLP hidden layers (>= 1).
     inputs: how the step's tokens reach the MLP: "slots" (each token in its own input slots,
-        so *where in the image* is explicit) or "world" (``heads`` attention poolings per level,
-        each giving the world direction it attends to; see :class:`FlatReadout`).
+        so *where in the image* is explicit), "world" (``heads`` attention poolings per level,
+        each giving the world direction it attends to; see :class:`FlatReadout`) or
+        "similarity" (each token's cosine similarity to the target, and minus its level's
+        maximum; needs a target).
     heads: attention poolings per level with ``inputs="world"``.
     """
 
@@ -78,9 +86,10 @@ class FlatReadoutConfig:
             raise ValueError(
                 f"FlatReadoutConfig: mode must be 'head' or 'token', got {self.mode!r}"
             )
-        if self.inputs not in ("slots", "world"):
+        if self.inputs not in ("slots", "world", "similarity"):
             raise ValueError(
-                f"FlatReadoutConfig: inputs must be 'slots' or 'world', got {self.inputs!r}"
+                f"FlatReadoutConfig: inputs must be 'slots', 'world' or 'similarity', got "
+                f"{self.inputs!r}"
             )
         if min(self.token_dim, self.hidden, self.depth, self.heads) < 1:
             raise ValueError(
@@ -132,9 +141,13 @@ class FlatReadout(nn.Module):
         self.levels: Tensor
         self.register_buffer("levels", torch.tensor(chosen, dtype=torch.long), persistent=False)
         self.norm = nn.LayerNorm(channels, elementwise_affine=False)
-        self.proj = nn.Linear(channels, config.token_dim)
+        self.similarity = config.inputs == "similarity"
+        # No projection when comparing: an unused parameter would break DDP's gradient hooks.
+        self.proj = None if self.similarity else nn.Linear(channels, config.token_dim)
         self.world = config.inputs == "world"
-        if self.world:
+        if self.similarity:
+            n_img = len(chosen) * tokens * 2
+        elif self.world:
             if token_rays is None or tuple(token_rays.shape) != (levels, tokens, 3):
                 raise ValueError(
                     f"FlatReadout: inputs='world' needs token_rays of shape ({levels}, {tokens}, 3)"
@@ -158,10 +171,19 @@ class FlatReadout(nn.Module):
         features: Float[Tensor, "n L G2 C"],
         base: Float[Tensor, "n M D"],
         gaze: Float[Tensor, "n 3"] | None = None,
+        target: Float[Tensor, "n C"] | None = None,
     ) -> Float[Tensor, "n D"]:
         """``features`` the step's raw backbone tokens, ``base`` its M non-image tokens,
-        ``gaze`` its unit world gaze direction (needed by ``inputs="world"``)."""
-        x = self.proj(self.norm(features.index_select(1, self.levels)))  # (n, L', G2, P)
+        ``gaze`` its unit world gaze direction (needed by ``inputs="world"``), ``target`` its
+        pooled target feature (needed by ``inputs="similarity"``)."""
+        chosen = features.index_select(1, self.levels)
+        if self.similarity:
+            if target is None:
+                raise ValueError("FlatReadout: inputs='similarity' needs a target (target_view)")
+            x = target_similarity(chosen, target)
+            return self.mlp(torch.cat((x.flatten(1), base.flatten(1)), -1))
+        assert self.proj is not None
+        x = self.proj(self.norm(chosen))  # (n, L', G2, P)
         if self.world:
             if gaze is None:
                 raise ValueError("FlatReadout: inputs='world' needs the gaze direction")
@@ -179,3 +201,13 @@ class FlatReadout(nn.Module):
         what = torch.einsum("nlgh,nlgp->nlhp", attn, x)
         strength = scores.logsumexp(2).unsqueeze(-1)  # (n, L', H, 1)
         return torch.cat((where, what, strength), -1)
+
+
+def target_similarity(
+    features: Float[Tensor, "n L G2 C"], target: Float[Tensor, "n C"]
+) -> Float[Tensor, "n L G2 2"]:
+    """Per token, the cosine similarity s to the target feature, and s minus its level's max."""
+    f = nn.functional.normalize(features, dim=-1)
+    t = nn.functional.normalize(target.to(f.dtype), dim=-1)
+    sim = torch.einsum("nlgc,nc->nlg", f, t)
+    return torch.stack((sim, sim - sim.amax(-1, keepdim=True)), -1)

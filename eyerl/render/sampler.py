@@ -108,7 +108,11 @@ class EquirectSampler:
         cache = self.cache(textures)
         if exact:
             eps = torch.zeros(b, dtype=torch.float64)
-            entries = [cache.exact(e) for e in elevation.detach().cpu().tolist()]
+            exact_maps: dict[float, MapEntry] = {}  # rows at one elevation share its maps
+            entries = [
+                exact_maps[e] if e in exact_maps else exact_maps.setdefault(e, cache.exact(e))
+                for e in elevation.detach().cpu().tolist()
+            ]
         else:
             bins, eps = cache.split(elevation)
             entries = [cache.get(i) for i in bins]

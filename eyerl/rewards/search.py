@@ -55,3 +55,18 @@ class AngleReward(Transform):
             (1 - theta / self.max_angle).clamp(0, 1).to(torch.float32).unsqueeze(-1)
         )
         return next_tensordict
+
+
+class ExactMatchBonus(Transform):
+    """Adds ``bonus`` to the reward on steps with "target_found" (the env sets it on the step
+    that ends a target's turn when the target is in the eye's full view: the evaluation's
+    exact match). On top of the paper's dense truncated distance, it pays for what is scored."""
+
+    def __init__(self, bonus: float = 1.0):
+        super().__init__(in_keys=["target_found", "reward"], out_keys=["reward"])
+        self.bonus = float(bonus)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        found = next_tensordict["target_found"].to(torch.float32)
+        next_tensordict["reward"] = next_tensordict["reward"] + self.bonus * found
+        return next_tensordict

@@ -37,9 +37,12 @@ def load_fort(checkpoint: str | Path) -> tuple[FoRT, dict[str, Any]]:
             f"{config_file}: the run's config is missing (is {checkpoint} a recipe's run directory?)"
         )
     run = json.loads(config_file.read_text())
-    fort = dataclasses.replace(
-        MODELS[run["model"]], n_actions=ACTION_SETS[run["action_set"]].n
-    ).setup()
+    model = MODELS[run["model"]]
+    if run.get("random_backbone"):
+        model = dataclasses.replace(
+            model, backbone=dataclasses.replace(model.backbone, pretrained=False)
+        )
+    fort = dataclasses.replace(model, n_actions=ACTION_SETS[run["action_set"]].n).setup()
     make_checkpoint(fort=fort).load(path, components=["fort"])
     return fort.eval(), run
 

@@ -3,7 +3,9 @@
 The learner takes one collected batch of whole, aligned episodes ([B, T], as a ``Collector``
 with ``frames_per_batch = B x episode length`` returns them), computes advantages once, then
 runs ``epochs`` passes of minibatches of whole episodes ([k, T]: windowed attention needs the
-episode's past), with one AdamW optimiser on a cosine schedule.
+episode's past), with one AdamW optimiser on a cosine schedule. A memoryless eye (one that
+reads only its step) trains on flat minibatches of single steps instead
+(``PPOConfig.minibatch_frames``): many more, smaller, decorrelated gradient steps per batch.
 """
 
 from __future__ import annotations
@@ -36,6 +38,19 @@ def episode_minibatches(batch: TensorDictBase, episodes: int) -> ReplayBuffer:
     return buffer
 
 
+def frame_minibatches(batch: TensorDictBase, frames: int) -> ReplayBuffer:
+    """A buffer over the B * T steps of a [B, T] batch yielding one pass of flat [k] minibatches
+    (k = ``frames``) per iteration: for memoryless policies, whose steps are independent."""
+    flat = batch.reshape(-1)
+    buffer = ReplayBuffer(
+        storage=LazyTensorStorage(flat.shape[0], ndim=1, device=batch.device or "cpu"),
+        sampler=SamplerWithoutReplacement(drop_last=False),
+        batch_size=min(frames, flat.shape[0]),
+    )
+    buffer.extend(flat)
+    return buffer
+
+
 def gradient_step(
     optimizer: torch.optim.Optimizer,
     loss: torch.Tensor,
@@ -65,6 +80,8 @@ class PPOConfig:
         critic_coeff: value-loss weight.
         epochs: passes over each batch.
         minibatch_episodes: whole episodes per minibatch.
+        minibatch_frames: 0 (default): minibatches of whole episodes. N > 0: flat minibatches of
+            N single steps (only for memoryless policies; a windowed eye needs its episode).
         lr: AdamW learning rate, decayed by a cosine to ``lr * final_lr_ratio``.
         betas, weight_decay: AdamW settings (paper: beta2 = 0.95).
         max_grad_norm: gradient-norm clip.
@@ -79,6 +96,7 @@ class PPOConfig:
     critic_coeff: float = 0.5
     epochs: int = 10
     minibatch_episodes: int = 4
+    minibatch_frames: int = 0
     lr: float = 1e-4
     final_lr_ratio: float = 0.1
     betas: tuple[float, float] = (0.9, 0.95)
@@ -88,8 +106,11 @@ class PPOConfig:
     loss_mask_key: str | None = None
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.minibatch_episodes < 1:
-            raise ValueError(f"PPOConfig: epochs and minibatch_episodes must be >= 1, got {self}")
+        if self.epochs < 1 or self.minibatch_episodes < 1 or self.minibatch_frames < 0:
+            raise ValueError(
+                f"PPOConfig: epochs and minibatch_episodes must be >= 1 and minibatch_frames "
+                f">= 0, got {self}"
+            )
         if not 0 < self.final_lr_ratio <= 1:
             raise ValueError(
                 f"PPOConfig: final_lr_ratio must lie in (0, 1], got {self.final_lr_ratio}"
@@ -175,7 +196,10 @@ class PPOLearner:
             )
         with torch.no_grad():
             self.advantage(batch)
-        buffer = episode_minibatches(batch, cfg.minibatch_episodes)
+        if cfg.minibatch_frames:
+            buffer = frame_minibatches(batch, cfg.minibatch_frames)
+        else:
+            buffer = episode_minibatches(batch, cfg.minibatch_episodes)
         sums: dict[str, float] = {}
         steps = 0
         for _ in range(cfg.epochs):

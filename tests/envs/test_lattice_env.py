@@ -1,0 +1,103 @@
+"""EyeGym on lattice feature tables: indices instead of pixels, the same targets and rewards."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from eyerl.data import assets_dir
+from eyerl.data.lattice import GazeLattice, TableBuilder, backbone_key
+from eyerl.envs import make_search_env
+from eyerl.eval import SceneSearchProtocol, run_scene_search
+from eyerl.models import PRESETS, make_eye_operator
+from eyerl.train.features import PyramidFeatures
+
+PANOS = [assets_dir() / "venice_sunset_1024x512.hdr", assets_dir() / "pedestrian_overpass_1024x512.hdr"]
+CFG = PRESETS["tiny-search"]
+
+
+@pytest.fixture(scope="module")
+def fort():
+    torch.manual_seed(0)
+    return CFG.setup().eval()
+
+
+def make(fort, tables: bool, batch_size: int = 4, **kw):
+    bb = fort.backbone
+    builder = TableBuilder(CFG.pyramid, bb, backbone_key(bb), GazeLattice(), progress=False, dtype=torch.float32)
+    opts = dict(
+        batch_size=batch_size, pyramid=CFG.pyramid, panorama_width=256, continuous_start=False,
+        target_fov_deg=(40.0, 40.0), tables=builder if tables else None, seed=3,
+    )  # fmt: skip
+    opts.update(kw)
+    env = make_search_env(PANOS, **opts)
+    if not tables:
+        env.append_transform(PyramidFeatures(bb, bb.grid**2, bb.channels, drop_pixels=False))
+    return env
+
+
+def test_lattice_env_specs_and_small_frames(fort) -> None:
+    env = make(fort, tables=True, episode_steps=6, retarget_steps=3, target_offset_deg=(60.0, 30.0))
+    check_env_specs(env)
+    td = env.rollout(6, break_when_any_done=False)
+    assert "pyramid" not in td.keys() and "target_view" not in td.keys()
+    per_frame = sum(v.element_size() * v[0].numel() for v in td.flatten_keys().values() if v.ndim)
+    assert per_frame < 4096  # bytes: indices, not pixels
+    base = env.base_env
+    lat = base.tables.lattice
+    # Every index points at the gaze and target the env reports.
+    gaze = td["next", "gaze_angles"].double()
+    tex = td["next", "view_index"] // lat.gazes
+    assert torch.equal(td["next", "view_index"], lat.gaze_index(tex, gaze[..., 0], gaze[..., 1]))
+    step_t = math.radians(lat.target_step_deg[1])
+    el = torch.asin(td["next", "target_direction"][..., 2].double().clamp(-1, 1))
+    assert torch.allclose((el + math.pi / 3) / step_t, torch.round((el + math.pi / 3) / step_t), atol=1e-4)
+
+
+def test_policy_on_tables_equals_policy_on_rendered_features(fort) -> None:
+    lattice, render = make(fort, tables=True), make(fort, tables=False)
+    td_l, td_r = lattice.reset(), render.reset()  # same seed: same gazes
+    assert torch.equal(td_l["gaze_angles"], td_r["gaze_angles"])
+    # The lattice env's targets (snapped to its target grid) placed in the render env.
+    base = lattice.base_env
+    rows = torch.arange(4)
+    angles = base._state["target_angles"].clone()
+    render.base_env.set_targets(rows, base.texture_index(), angles, 40.0)
+    td_r = render.base_env.refresh(td_r)
+    td_r["pyramid_features"] = render.transform[-1].features(td_r["pyramid"])
+    on_tables = make_eye_operator(fort, tables=lattice.base_env.tables)
+    on_render = make_eye_operator(fort, precomputed_features=True)
+    a = on_tables(td_l.clone())
+    b = on_render(td_r.clone())
+    torch.testing.assert_close(a["logits"], b["logits"], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(a["state_value"], b["state_value"], atol=1e-5, rtol=1e-5)
+    assert "pyramid_features" not in a.keys()  # looked up, never stored in the tensordict
+
+
+def test_target_found_marks_exact_match_at_the_end_of_each_turn(fort) -> None:
+    env = make(fort, tables=True, episode_steps=8, retarget_steps=4, match_bonus=2.0)
+    td = env.rollout(8, break_when_any_done=False)
+    found = td["next", "target_found"].squeeze(-1)
+    steps = torch.arange(1, 9)
+    assert not bool(found[:, (steps % 4) != 0].any())  # only on turn-ending steps
+    base_reward = td["next", "reward"].squeeze(-1) - 2.0 * found.float()
+    assert bool((base_reward >= 0).all()) and bool((base_reward <= 1).all())
+
+
+def test_evaluation_grid_lies_on_the_target_grid(fort) -> None:
+    env = make(fort, tables=True, batch_size=2, episode_steps=480)
+    policy = make_eye_operator(fort, tables=env.base_env.tables).get_policy_operator()
+    trace = run_scene_search(env, policy, SceneSearchProtocol(steps_per_target=1))
+    assert trace.exact.shape == (2, 24)
+
+
+def test_lattice_tables_refuse_settings_off_the_lattice(fort) -> None:
+    with pytest.raises(ValueError, match="continuous_start"):
+        make(fort, tables=True, continuous_start=True)
+    with pytest.raises(ValueError, match="target_fov_deg"):
+        make(fort, tables=True, target_fov_deg=(10.0, 65.0))
+    with pytest.raises(ValueError, match="elevation limits"):
+        make(fort, tables=True, elevation_limits_deg=(-50.0, 50.0))
