@@ -70,4 +70,6 @@ class EyeActionSet:
 ACTION_SETS: dict[str, EyeActionSet] = {
     "paper": EyeActionSet((10.0,)),
     "release": EyeActionSet((10.0, 3.0, 1.0)),
+    #: 30-degree moves: a 12 x 5 gaze lattice, for smoke tests of large models on CPU.
+    "coarse": EyeActionSet((30.0,)),
 }

@@ -49,7 +49,13 @@ from torchrl.envs import EnvBase
 
 from eyerl.data.demos import DemoDataset
 from eyerl.data.frames import FrameSource
-from eyerl.data.lattice import FeatureTables, TableBuilder, TargetSpec, render_target_views, scene_targets
+from eyerl.data.lattice import (
+    FeatureTables,
+    TableBuilder,
+    TargetSpec,
+    render_target_views,
+    scene_targets,
+)
 from eyerl.data.objects import SceneObject, disc_sprite, load_objects, paste_sprite
 from eyerl.data.panoramas import PanoramaError, list_panoramas, load_panorama
 from eyerl.memory import reuse_freed_memory
@@ -261,19 +267,31 @@ class EyeGym(EnvBase):
         problems = []
         if dyn.continuous_start:
             problems.append("continuous_start must be False (gazes on the lattice)")
-        if any(abs(s / lat.step_deg - round(s / lat.step_deg)) > 1e-9 for s in dyn.action_set.steps_deg):
-            problems.append(f"the action steps {dyn.action_set.steps_deg} must be multiples of the lattice step {lat.step_deg}")
+        if any(
+            abs(s / lat.step_deg - round(s / lat.step_deg)) > 1e-9 for s in dyn.action_set.steps_deg
+        ):
+            problems.append(
+                f"the action steps {dyn.action_set.steps_deg} must be multiples of the lattice step {lat.step_deg}"
+            )
         if tuple(dyn.elevation_limits_deg) != tuple(lat.elevation_limits_deg):
-            problems.append(f"elevation limits {dyn.elevation_limits_deg} must equal the lattice's {lat.elevation_limits_deg}")
+            problems.append(
+                f"elevation limits {dyn.elevation_limits_deg} must equal the lattice's {lat.elevation_limits_deg}"
+            )
         if dyn.azimuth_limit_deg < 180:
             problems.append("azimuth_limit_deg must be 180 (the lattice wraps)")
         if cfg.task == "scene_search" and tuple(cfg.target_fov_deg) != (lat.target_fov_deg,) * 2:
-            problems.append(f"target_fov_deg must be ({lat.target_fov_deg}, {lat.target_fov_deg}), the lattice's")
+            problems.append(
+                f"target_fov_deg must be ({lat.target_fov_deg}, {lat.target_fov_deg}), the lattice's"
+            )
         if builder.pyramid != cfg.pyramid:
             problems.append("the table builder's pyramid differs from the env's")
         if problems:
             raise ValueError("EyeGym: lattice tables need " + "; ".join(problems))
-        specs = self._target_specs(lat) if cfg.task == "object_search" else [scene_targets(lat)] * len(self.textures)
+        specs = (
+            self._target_specs(lat)
+            if cfg.task == "object_search"
+            else [scene_targets(lat)] * len(self.textures)
+        )
         names = [self.files[p].name for p in self._texture_panorama]
         self.tables = builder.build(self.textures, specs, names)
         if cfg.task == "object_search":
@@ -481,7 +499,9 @@ class EyeGym(EnvBase):
         n = self.config.retarget_steps
         if self.demos is None:
             # The evaluation's exact match, on the step that ends a target's turn.
-            ends = done.squeeze(-1) | ((s["step"] % n == 0) if n else torch.zeros_like(done.squeeze(-1)))
+            ends = done.squeeze(-1) | (
+                (s["step"] % n == 0) if n else torch.zeros_like(done.squeeze(-1))
+            )
             target = s["target_angles"]
             seen = in_view(
                 gaze_direction(target[:, 0], target[:, 1]), s["azimuth"], s["elevation"],

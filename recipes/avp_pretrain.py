@@ -26,6 +26,13 @@ PRESETS: dict[str, SearchConfig] = {
 }
 # The released AVP: 10 envs, 100-step rollouts, the angle reward, 25 actions.
 PRESETS["release"] = dataclasses.replace(PRESETS["release"], reward="angle", episode_steps=100)
+# On the lattice tables: one object per 45-step episode (the protocol's budget), no retargeting
+# (an object lives in its own pasted texture), the paper's reward alone.
+for _name in ("cpu-search", "smoke-search"):
+    PRESETS[_name] = dataclasses.replace(
+        PRESETS[_name], retarget_steps=0, target_offset_deg=None, match_bonus=0.0, curve_every=0,
+        episode_steps=45 if _name == "cpu-search" else PRESETS[_name].episode_steps,
+    )  # fmt: skip
 
 if __name__ == "__main__":
     main(preset_cli(PRESETS, default="cpu-demo"))

@@ -38,8 +38,9 @@ import torch
 import tyro
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from eyerl.data import assets_dir, list_panoramas, load_panorama
-from eyerl.envs import make_search_env
+from eyerl.data import list_panoramas, load_panorama
+from eyerl.data.scenes import scene_files
+from eyerl.envs import ACTION_SETS, make_search_env
 from eyerl.eval import (
     ObjectSearchProtocol,
     SceneSearchProtocol,
@@ -49,17 +50,21 @@ from eyerl.eval import (
     plot_grid,
     run_object_search,
     run_scene_search,
+    set_tables_markdown,
     success_by_step,
     summarize,
     summarize_object_search,
-    write_results,
+    write_set_results,
 )
 from eyerl.eval.video import write_search_rollout
 from eyerl.models import make_eye_operator
 from eyerl.train.checkpoint import latest
+from eyerl.train.features import PyramidFeatures
 from eyerl.train.loading import load_fort
+from eyerl.train.tables import search_lattice, table_builder
 
-HELD_OUT = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
+#: The held-out scene sets scene search reports, each on its own (eyerl.data.scenes).
+HELD_OUT_SETS = ("heldout-mosaics", "heldout-video", "ood-maps")
 
 
 def _pair(value) -> tuple[float, float] | None:
@@ -67,16 +72,50 @@ def _pair(value) -> tuple[float, float] | None:
     return None if value is None else (float(value[0]), float(value[1]))
 
 
+def scene_sets(
+    panoramas: Path | None, scenes: tuple[str, ...], width: int
+) -> dict[str, list[Path]]:
+    """Name -> files: the folder ``panoramas`` (one set named after it), or the named sets."""
+    if panoramas is not None:
+        return {panoramas.name: list_panoramas(panoramas)}
+    return {name: scene_files(name, width) for name in scenes}
+
+
+def eval_env(
+    fort, run: dict, files: list[Path], *, batch_size: int, steps: int, seed: int = 0, **kw
+):
+    """A search env over ``files`` for the run's eye: on lattice feature tables if it trained on
+    them (built with its own backbone), else rendering; and the eye's policy for it."""
+    lattice = run.get("tables", False)
+    tables = None
+    if lattice:
+        fov = float(run["target_fov_deg"][0])
+        tables = table_builder(fort, search_lattice(ACTION_SETS[run["action_set"]], fov))
+    env = make_search_env(
+        files, batch_size=batch_size, seed=seed, pyramid=fort.config.pyramid, episode_steps=steps,
+        action_set=run["action_set"], continuous_start=False, tables=tables, **kw,
+    )  # fmt: skip
+    if tables is None:
+        bb = fort.backbone
+        env.append_transform(PyramidFeatures(bb, bb.grid**2, bb.channels))
+    table = env.base_env.tables
+    eye = make_eye_operator(fort, precomputed_features=table is None, tables=table)
+    return env, eye.get_policy_operator()
+
+
 @dataclass(frozen=True)
 class SceneSearchEval:
-    """Scene search on held-out panoramas: the policy vs a random walk."""
+    """Scene search on held-out scenes: the policy vs a random walk, each scene set on its own."""
 
     checkpoint: Path
-    """A run directory (its latest checkpoint) or a checkpoint path."""
+    """A run directory (its latest checkpoint), a checkpoint path, or "pretrained" (the eye
+    that ships with eyerl)."""
     out: Path
     """Where results.json, results.md and the plots go."""
     panoramas: Path | None = None
-    """Folder of held-out panoramas (default: the shipped ones the recipes hold out)."""
+    """A folder of held-out panoramas, evaluated instead of ``scenes``."""
+    scenes: tuple[str, ...] = HELD_OUT_SETS
+    """Named held-out scene sets (eyerl.data.scenes.SCENE_SETS), reported one by one."""
     seeds: int = 3
     """Repeats with different start gazes and sampled actions; mean and std are reported."""
     panorama_width: int = 1024
@@ -84,145 +123,159 @@ class SceneSearchEval:
     """Also write an MP4 of the policy searching a random view of the first panorama here."""
 
 
-def scene_search(cfg: SceneSearchEval) -> dict:
+def scene_search(cfg: SceneSearchEval) -> dict[str, dict]:
+    """{set: {"policy": metrics, "random_walk": metrics}} (means and stds over seeds)."""
     fort, run = load_fort(cfg.checkpoint)
-    files = list_panoramas(cfg.panoramas) if cfg.panoramas else [assets_dir() / n for n in HELD_OUT]
+    sets = scene_sets(cfg.panoramas, cfg.scenes, cfg.panorama_width)
     protocol = SceneSearchProtocol()
     steps = 24 * protocol.steps_per_target
-    policy = make_eye_operator(fort).get_policy_operator()
 
     def featurize(views: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             return fort.target_pooled(views)
 
-    results: dict[str, list[dict[str, float]]] = {"policy": [], "random_walk": []}
-    traces = {}
-    for seed in range(cfg.seeds):
-        for name in results:
-            env = make_search_env(
-                files, batch_size=len(files), seed=seed, pyramid=fort.config.pyramid, episode_steps=steps,
-                panorama_width=cfg.panorama_width, action_set=run["action_set"], continuous_start=False,
-            )  # fmt: skip
-            torch.manual_seed(seed)
-            gen = torch.Generator().manual_seed(seed)
-            with set_exploration_type(ExplorationType.RANDOM):
-                trace = run_scene_search(
-                    env, policy if name == "policy" else None, protocol, featurize, gen
-                )
-            results[name].append(summarize(trace))
-            traces[name] = trace
-    table = {name: aggregate_seeds(runs) for name, runs in results.items()}
+    tables: dict[str, dict] = {}
+    for set_name, files in sets.items():
+        env, policy = eval_env(fort, run, files, batch_size=len(files), steps=steps,
+                               panorama_width=cfg.panorama_width, target_fov_deg=(40.0, 40.0))  # fmt: skip
+        results: dict[str, list[dict[str, float]]] = {"policy": [], "random_walk": []}
+        traces = {}
+        for seed in range(cfg.seeds):
+            for name in results:
+                env.base_env.set_seed(seed)
+                torch.manual_seed(seed)
+                gen = torch.Generator().manual_seed(seed)
+                with set_exploration_type(ExplorationType.RANDOM):
+                    trace = run_scene_search(
+                        env, policy if name == "policy" else None, protocol, featurize, gen
+                    )
+                results[name].append(summarize(trace))
+                traces[name] = trace
+        tables[set_name] = {name: aggregate_seeds(runs) for name, runs in results.items()}
+        _plot_scene_search(cfg.out, set_name, protocol, traces["policy"], files[0])
     meta = {
         "protocol": dataclasses.asdict(protocol),
-        "panoramas": [str(f) for f in files],
+        "sets": {name: [str(f) for f in files] for name, files in sets.items()},
         "seeds": cfg.seeds,
         "checkpoint": str(latest(cfg.checkpoint)),
     }
-    write_results(cfg.out, table, meta)
+    write_set_results(cfg.out, tables, meta)
+    if cfg.video is not None:
+        steps = int(run.get("episode_steps", 100))
+        files = next(iter(sets.values()))
+        env, policy = eval_env(
+            fort, run, files[:1], batch_size=1, steps=steps, panorama_width=cfg.panorama_width,
+            target_offset_deg=_pair(run.get("target_offset_deg")), retarget_steps=int(run.get("retarget_steps", 0)),
+            target_fov_deg=_pair(run.get("target_fov_deg")) or (10.0, 65.0),
+        )  # fmt: skip
+        write_search_rollout(env, policy, cfg.video, steps=steps)
+    return tables
 
-    # Plots: exact match per grid cell (policy, last seed), and the gaze's S-path on panorama 0.
+
+def _plot_scene_search(out: Path, set_name: str, protocol, trace, first: Path) -> None:
+    """OUT/<set>_exact_match_grid.png (per grid cell, last seed) and OUT/<set>_gaze_path.png."""
     cells = protocol.grid_cell()
     grid = np.zeros((len(protocol.elevations_deg), len(protocol.azimuths_deg)))
     for k, (i, j) in enumerate(cells.tolist()):
-        grid[i, j] = float(traces["policy"].exact[:, k].float().mean())
+        grid[i, j] = float(trace.exact[:, k].float().mean())
     plot_grid(
-        cfg.out / "exact_match_grid.png",
+        out / f"{set_name}_exact_match_grid.png",
         grid,
         [f"{e:+.0f}" for e in protocol.elevations_deg],
         [f"{a:+.0f}" for a in protocol.azimuths_deg],
-        "exact match per target (policy)",
+        f"exact match per target (policy, {set_name})",
     )
-    pano = load_panorama(files[0], size=(1024, 512)).permute(1, 2, 0).numpy()
+    pano = load_panorama(first, size=(1024, 512)).permute(1, 2, 0).numpy()
     plot_gaze_path(
-        cfg.out / "gaze_path.png",
+        out / f"{set_name}_gaze_path.png",
         pano,
-        traces["policy"].path[0].numpy(),
+        trace.path[0].numpy(),
         protocol.targets().numpy(),
-        f"policy gaze on {files[0].name}",
+        f"policy gaze on {first.name}",
     )
-    if cfg.video is not None:
-        steps = int(run.get("episode_steps", 100))
-        env = make_search_env(
-            files[:1], batch_size=1, pyramid=fort.config.pyramid, episode_steps=steps,
-            panorama_width=cfg.panorama_width, action_set=run["action_set"], continuous_start=False,
-            target_offset_deg=_pair(run.get("target_offset_deg")), retarget_steps=int(run.get("retarget_steps", 0)),
-        )  # fmt: skip
-        write_search_rollout(env, policy, cfg.video, steps=steps)
-    return table
 
 
 @dataclass(frozen=True)
 class ObjectSearchEval:
-    """Object search on held-out panoramas with pasted objects: the policy vs a random walk."""
+    """Object search (the paper's protocol) on held-out scenes with pasted objects: the policy
+    vs a random walk, each scene set on its own."""
 
     checkpoint: Path
-    """A run directory (its latest checkpoint) or a checkpoint path."""
+    """A run directory (its latest checkpoint), a checkpoint path, or "pretrained"."""
     out: Path
     """Where results.json, results.md and the plots go."""
     panoramas: Path | None = None
-    """Folder of held-out panoramas (default: the shipped ones the recipes hold out)."""
+    """A folder of held-out panoramas, evaluated instead of ``scenes``."""
+    scenes: tuple[str, ...] = ("heldout-mosaics", "heldout-video")
+    """Named held-out scene sets (eyerl.data.scenes.SCENE_SETS)."""
     seeds: int = 3
     """Repeats with different objects, start gazes and sampled actions; mean and std are reported."""
-    budget: int = 20
-    """Steps the eye gets to find each object."""
-    trials: int = 16
+    budget: int = 45
+    """Steps the eye gets per object (the paper: 3 s at 15 Hz)."""
+    trials: int = 8
     """Searches per panorama and seed (one env each)."""
     panorama_width: int = 1024
 
 
-def object_search(cfg: ObjectSearchEval) -> dict:
+def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
+    """{set: {"policy": metrics, "random_walk": metrics}}. Pasted placements change with the
+    seed, so the eye reads rendered views here (tables would be rebuilt every seed)."""
     fort, run = load_fort(cfg.checkpoint)
-    files = list_panoramas(cfg.panoramas) if cfg.panoramas else [assets_dir() / n for n in HELD_OUT]
+    render_run = {**run, "tables": False}
+    sets = scene_sets(cfg.panoramas, cfg.scenes, cfg.panorama_width)
     protocol = ObjectSearchProtocol(budget=cfg.budget)
-    policy = make_eye_operator(fort).get_policy_operator()
-
-    results: dict[str, list[dict[str, float]]] = {"policy": [], "random_walk": []}
-    curves: dict[str, list[np.ndarray]] = {"policy": [], "random_walk": []}
-    for seed in range(cfg.seeds):
-        for name in results:
-            # The same seed gives both methods the same objects and start gazes.
-            env = make_search_env(
-                files, batch_size=cfg.trials * len(files), task="object_search", seed=seed,
-                pyramid=fort.config.pyramid, episode_steps=cfg.budget, panorama_width=cfg.panorama_width,
-                action_set=run["action_set"], continuous_start=not run.get("lattice", True),
-            )  # fmt: skip
-            torch.manual_seed(seed)
-            gen = torch.Generator().manual_seed(seed)
-            with set_exploration_type(ExplorationType.RANDOM):
-                trace = run_object_search(env, policy if name == "policy" else None, protocol, gen)
-            results[name].append(summarize_object_search(trace, protocol))
-            curves[name].append(success_by_step(trace, cfg.budget).numpy())
-            if name == "policy":
-                policy_trace, texture = trace, env.base_env.textures.image(int(trace.texture[0]))
-    table = {name: aggregate_seeds(runs) for name, runs in results.items()}
+    tables: dict[str, dict] = {}
+    for set_name, files in sets.items():
+        results: dict[str, list[dict[str, float]]] = {"policy": [], "random_walk": []}
+        curves: dict[str, list[np.ndarray]] = {"policy": [], "random_walk": []}
+        for seed in range(cfg.seeds):
+            for name in results:
+                # The same seed gives both methods the same objects and start gazes.
+                env, policy = eval_env(
+                    fort, render_run, files, batch_size=cfg.trials * len(files), steps=cfg.budget,
+                    seed=seed, task="object_search", panorama_width=cfg.panorama_width,
+                )  # fmt: skip
+                torch.manual_seed(seed)
+                gen = torch.Generator().manual_seed(seed)
+                with set_exploration_type(ExplorationType.RANDOM):
+                    trace = run_object_search(
+                        env, policy if name == "policy" else None, protocol, gen
+                    )
+                results[name].append(summarize_object_search(trace, protocol))
+                curves[name].append(success_by_step(trace, cfg.budget).numpy())
+                if name == "policy":
+                    policy_trace, texture = (
+                        trace,
+                        env.base_env.textures.image(int(trace.texture[0])),
+                    )
+        tables[set_name] = {name: aggregate_seeds(runs) for name, runs in results.items()}
+        # Plots: success by step (mean over seeds), and the policy's gaze in one trial (last seed).
+        plot_curves(
+            cfg.out / f"{set_name}_success_by_step.png",
+            np.arange(cfg.budget + 1),
+            {name: np.mean(c, axis=0) for name, c in curves.items()},
+            xlabel="step",
+            ylabel="fixated (share of trials)",
+            title=f"object search from looking away ({set_name}, {cfg.seeds} seeds)",
+        )
+        pano = (texture.clamp(0, 1) * 255).round().byte().permute(1, 2, 0).cpu().numpy()
+        plot_gaze_path(
+            cfg.out / f"{set_name}_gaze_path.png",
+            pano,
+            policy_trace.path[0].numpy(),
+            policy_trace.target[:1].numpy(),
+            "policy gaze in one object search",
+            target_label="object",
+        )
     meta = {
         "protocol": dataclasses.asdict(protocol),
-        "panoramas": [str(f) for f in files],
+        "sets": {name: [str(f) for f in files] for name, files in sets.items()},
         "seeds": cfg.seeds,
-        "trials_per_seed": cfg.trials * len(files),
+        "trials_per_seed": {name: cfg.trials * len(files) for name, files in sets.items()},
         "checkpoint": str(latest(cfg.checkpoint)),
     }
-    write_results(cfg.out, table, meta)
-
-    # Plots: success by step (mean over seeds), and the policy's gaze in one trial (last seed).
-    plot_curves(
-        cfg.out / "success_by_step.png",
-        np.arange(cfg.budget + 1),
-        {name: np.mean(c, axis=0) for name, c in curves.items()},
-        xlabel="step",
-        ylabel="found (share of trials)",
-        title=f"object search from facing away ({cfg.seeds} seeds)",
-    )
-    pano = (texture.clamp(0, 1) * 255).round().byte().permute(1, 2, 0).cpu().numpy()
-    plot_gaze_path(
-        cfg.out / "gaze_path.png",
-        pano,
-        policy_trace.path[0].numpy(),
-        policy_trace.target[:1].numpy(),
-        "policy gaze in one object search",
-        target_label="object",
-    )
-    return table
+    write_set_results(cfg.out, tables, meta)
+    return tables
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -234,10 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     if isinstance(cmd, bcrl.BCRLEval):
         return bcrl.main(cmd)
-    table = scene_search(cmd) if isinstance(cmd, SceneSearchEval) else object_search(cmd)
-    from eyerl.eval import markdown_table
-
-    print(markdown_table(table))
+    tables = scene_search(cmd) if isinstance(cmd, SceneSearchEval) else object_search(cmd)
+    print(set_tables_markdown(tables))
     print(f"results: {cmd.out / 'results.json'}")
     return 0
 

@@ -83,7 +83,7 @@ class SearchConfig:
     episode_steps: int = 100
     iterations: int = 20
     panorama_width: int = 1024
-    action_set: Literal["paper", "release"] = "paper"
+    action_set: Literal["paper", "release", "coarse"] = "paper"
     target_fov_deg: tuple[float, float] = (10.0, 65.0)
     """Scene-search target FOV range (paper: 10 to 65; the evaluation uses 40)."""
     target_offset_deg: tuple[float, float] | None = None
@@ -121,7 +121,7 @@ _SEARCH = dataclasses.replace(
     _BASE, model="cpu-search", scenes="train", batch_size=128, episode_steps=100, iterations=80,
     target_fov_deg=(40.0, 40.0), target_offset_deg=(75.0, 40.0), retarget_steps=20, tables=True,
     match_bonus=1.0, checkpoint_every=10, curve_every=10,
-    ppo=PPOConfig(gamma=0.95, lmbda=0.9, epochs=3, minibatch_frames=2048, lr=1e-3, entropy_coeff=0.005),
+    ppo=PPOConfig(gamma=0.95, lmbda=0.9, epochs=4, minibatch_frames=512, lr=5e-4, entropy_coeff=0.005),
 )  # fmt: skip
 PRESETS: dict[str, SearchConfig] = {
     "smoke": dataclasses.replace(
@@ -157,7 +157,9 @@ def make_fort(cfg: SearchConfig):
 
 def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episode_steps=None):
     """The training env (or, with ``panoramas``, one over other scenes, e.g. for the curve)."""
-    files = panoramas or (scene_files(cfg.scenes, cfg.panorama_width) if cfg.scenes else list(cfg.panoramas))
+    files = panoramas or (
+        scene_files(cfg.scenes, cfg.panorama_width) if cfg.scenes else list(cfg.panoramas)
+    )
     tables = None
     if cfg.tables:
         lattice = search_lattice(ACTION_SETS[cfg.action_set], cfg.target_fov_deg[0])
@@ -289,7 +291,12 @@ class Curve:
         value = self._exact(policy)
         torch.random.set_rng_state(state)
         self.points.append([float(frames), value])
-        obj = {"points": self.points, "random_walk": self.random_walk, "x": "frames", "y": "exact_match"}
+        obj = {
+            "points": self.points,
+            "random_walk": self.random_walk,
+            "x": "frames",
+            "y": "exact_match",
+        }
         write_bytes(self.path, json.dumps(obj, indent=2).encode())
         return value
 

@@ -87,7 +87,9 @@ class GazeLattice:
     @staticmethod
     def _grid(step_deg: float, lo: float, hi: float, wrap: bool) -> Tensor:
         n = round((hi - lo) / step_deg) + (0 if wrap else 1)
-        return torch.deg2rad(torch.tensor([lo + k * step_deg for k in range(n)], dtype=torch.float64))
+        return torch.deg2rad(
+            torch.tensor([lo + k * step_deg for k in range(n)], dtype=torch.float64)
+        )
 
     @property
     def azimuths(self) -> Float[Tensor, " A"]:
@@ -115,13 +117,19 @@ class GazeLattice:
         return len(self.target_azimuths) * len(self.target_elevations)
 
     def gaze_index(
-        self, texture: Int[Tensor, " B"], azimuth: Float[Tensor, " B"], elevation: Float[Tensor, " B"]
+        self,
+        texture: Int[Tensor, " B"],
+        azimuth: Float[Tensor, " B"],
+        elevation: Float[Tensor, " B"],
     ) -> Int[Tensor, " B"]:
         """Row of ``views`` for gazes (rad) on the lattice; off-lattice gazes raise."""
         return self._index(texture, azimuth, elevation, (self.step_deg, self.step_deg), self.gazes)
 
     def target_index(
-        self, texture: Int[Tensor, " B"], azimuth: Float[Tensor, " B"], elevation: Float[Tensor, " B"]
+        self,
+        texture: Int[Tensor, " B"],
+        azimuth: Float[Tensor, " B"],
+        elevation: Float[Tensor, " B"],
     ) -> Int[Tensor, " B"]:
         """Row of a scene-search target bank for targets (rad) on the target grid."""
         return self._index(
@@ -129,7 +137,12 @@ class GazeLattice:
         )
 
     def _index(
-        self, texture: Tensor, azimuth: Tensor, elevation: Tensor, steps: tuple[float, float], per: int
+        self,
+        texture: Tensor,
+        azimuth: Tensor,
+        elevation: Tensor,
+        steps: tuple[float, float],
+        per: int,
     ) -> Tensor:
         sa, se = (math.radians(s) for s in steps)
         fa = (azimuth.double() + math.pi) / sa
@@ -188,7 +201,9 @@ def scene_targets(lattice: GazeLattice) -> TargetSpec:
     """The scene-search target grid of one panorama, in :meth:`GazeLattice.target_index` order."""
     az, el = torch.meshgrid(lattice.target_azimuths, lattice.target_elevations, indexing="ij")
     angles = torch.stack((az.reshape(-1), el.reshape(-1)), -1)
-    return TargetSpec(angles, torch.full((len(angles),), lattice.target_fov_deg, dtype=torch.float64))
+    return TargetSpec(
+        angles, torch.full((len(angles),), lattice.target_fov_deg, dtype=torch.float64)
+    )
 
 
 def render_target_views(
@@ -223,7 +238,9 @@ def backbone_key(backbone: torch.nn.Module) -> str:
 
 def _texture_key(textures: EquirectTextures, index: int) -> bytes:
     image = textures.image(index).detach().cpu().contiguous()
-    return hashlib.blake2b(image.reshape(-1).view(torch.uint8).numpy().tobytes(), digest_size=16).digest()
+    return hashlib.blake2b(
+        image.reshape(-1).view(torch.uint8).numpy().tobytes(), digest_size=16
+    ).digest()
 
 
 def _available_bytes(device: torch.device) -> int:
@@ -269,11 +286,15 @@ class TableBuilder:
     ) -> FeatureTables:
         """Tables of every texture; ``targets[p]`` are texture p's target views."""
         if len(targets) != len(textures):
-            raise ValueError(f"TableBuilder: {len(targets)} target specs for {len(textures)} textures")
+            raise ValueError(
+                f"TableBuilder: {len(targets)} target specs for {len(textures)} textures"
+            )
         keys = [self._key(textures, p, targets[p]) for p in range(len(textures))]
         folder = self.cache or cache_dir() / "tables"
         loaded = [
-            self._load(folder / f"{k}.pt", k) if self.use_cache and (folder / f"{k}.pt").exists() else None
+            self._load(folder / f"{k}.pt", k)
+            if self.use_cache and (folder / f"{k}.pt").exists()
+            else None
             for k in keys
         ]
         if any(entry is None for entry in loaded):
@@ -285,7 +306,10 @@ class TableBuilder:
                 entry = self._compute(textures, p, targets[p], name)
                 if self.use_cache:
                     with atomic_path(folder / f"{keys[p]}.pt", suffix=".pt") as tmp:
-                        torch.save({"key": keys[p], "views": entry[0].cpu(), "targets": entry[1].cpu()}, tmp)
+                        torch.save(
+                            {"key": keys[p], "views": entry[0].cpu(), "targets": entry[1].cpu()},
+                            tmp,
+                        )
             views.append(entry[0])
             banks.append(entry[1])
         return FeatureTables(self.lattice, torch.cat(views), torch.cat(banks))
@@ -334,7 +358,9 @@ class TableBuilder:
             warnings.warn(f"{path}: unreadable feature table ({err}); rebuilding it", stacklevel=3)
             return None
         if not ok:
-            warnings.warn(f"{path}: stale feature table (key or shape differs); rebuilding it", stacklevel=3)
+            warnings.warn(
+                f"{path}: stale feature table (key or shape differs); rebuilding it", stacklevel=3
+            )
             return None
         return views, bank
 
@@ -342,7 +368,7 @@ class TableBuilder:
     def _compute(
         self, textures: EquirectTextures, p: int, spec: TargetSpec, name: str
     ) -> tuple[Tensor, Tensor]:
-        lat, dev = self.lattice, textures.device
+        lat = self.lattice
         az, el = torch.meshgrid(lat.azimuths, lat.elevations, indexing="ij")
         az, el = az.reshape(-1), el.reshape(-1)
         sampler = sampler_for(self.pyramid)

@@ -38,9 +38,7 @@ TRAIN_PANORAMAS = (
 OOD_PANORAMAS = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
 
 
-def make_mosaic(
-    sources: list[Tensor], seed: int, *, strips: int = 8, flip: float = 0.5
-) -> Tensor:
+def make_mosaic(sources: list[Tensor], seed: int, *, strips: int = 8, flip: float = 0.5) -> Tensor:
     """A (3, H, W) uint8 mosaic of ``strips`` equal vertical strips of the (3, H, W) ``sources``.
 
     Strip k comes from a random source, rolled by a random azimuth and mirrored left-right with
@@ -67,9 +65,7 @@ def make_mosaic(
     return torch.cat(parts, -1).contiguous()
 
 
-def video_panoramas(
-    video: str | Path, frames: list[int], size: tuple[int, int]
-) -> list[Tensor]:
+def video_panoramas(video: str | Path, frames: list[int], size: tuple[int, int]) -> list[Tensor]:
     """Frames ``frames`` of a 360-degree video as (3, H, W) uint8 panoramas of ``size`` (W, H)."""
     with VideoReader(video, size=size) as reader:
         return [torch.from_numpy(reader.read(i)).permute(2, 0, 1).contiguous() for i in frames]

@@ -3,6 +3,7 @@
 from eyerl.eval.object_search import (
     ObjectSearchProtocol,
     ObjectSearchTrace,
+    first_fixation,
     oracle_policy,
     run_object_search,
     success_by_step,
@@ -14,7 +15,9 @@ from eyerl.eval.report import (
     plot_curves,
     plot_gaze_path,
     plot_grid,
+    set_tables_markdown,
     write_results,
+    write_set_results,
 )
 from eyerl.eval.search import (
     SceneSearchProtocol,
@@ -31,6 +34,7 @@ __all__ = [
     "SceneSearchProtocol",
     "SearchTrace",
     "aggregate_seeds",
+    "first_fixation",
     "markdown_table",
     "oracle_policy",
     "plot_curves",
@@ -38,10 +42,12 @@ __all__ = [
     "plot_grid",
     "run_object_search",
     "run_scene_search",
+    "set_tables_markdown",
     "success_by_step",
     "summarize",
     "summarize_object_search",
     "view_contains",
     "write_results",
     "write_search_rollout",
+    "write_set_results",
 ]

@@ -76,6 +76,29 @@ def write_results(
     return out / "results.json"
 
 
+def set_tables_markdown(tables: Mapping[str, Mapping[str, Mapping[str, float]]]) -> str:
+    """One Markdown table per scene set, each under a heading with the set's name."""
+    return "\n".join(f"### {name}\n\n{markdown_table(table)}" for name, table in tables.items())
+
+
+def write_set_results(
+    out_dir: str | Path,
+    tables: Mapping[str, Mapping[str, Mapping[str, float]]],
+    extra: Mapping | None = None,
+) -> Path:
+    """DIR/results.json ({set: {method: metrics}}, plus ``extra`` under "meta") and
+    DIR/results.md (a table per set); NaN is written as ``null``."""
+    out = Path(out_dir)
+    payload = {
+        **{s: {m: dict(v) for m, v in t.items()} for s, t in tables.items()},
+        "meta": dict(extra or {}),
+    }
+    text = json.dumps(_nan_to_none(payload), indent=2, allow_nan=False)
+    write_bytes(out / "results.json", text.encode())
+    write_bytes(out / "results.md", set_tables_markdown(tables).encode())
+    return out / "results.json"
+
+
 def plot_grid(
     path: str | Path, values: np.ndarray, row_labels: list[str], col_labels: list[str], title: str
 ) -> Path:

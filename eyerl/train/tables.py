@@ -24,9 +24,11 @@ def search_lattice(
 ) -> GazeLattice:
     """The lattice of an eye moving by ``action_set`` (its smallest step), with scene-search
     targets of ``target_fov_deg``."""
+    step = min(action_set.steps_deg)
     return GazeLattice(
-        step_deg=min(action_set.steps_deg),
+        step_deg=step,
         elevation_limits_deg=elevation_limits_deg,
+        target_step_deg=(max(step, 10.0), 15.0),  # holds the evaluation's target grid
         target_fov_deg=target_fov_deg,
     )
 

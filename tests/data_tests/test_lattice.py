@@ -23,7 +23,9 @@ from eyerl.models import PRESETS
 
 PANO = assets_dir() / "venice_sunset_1024x512.hdr"
 #: A small lattice (30 deg steps, +-30 elevation) keeps the tiny backbone's tables quick.
-LATTICE = GazeLattice(step_deg=30.0, elevation_limits_deg=(-30.0, 30.0), target_step_deg=(30.0, 15.0))
+LATTICE = GazeLattice(
+    step_deg=30.0, elevation_limits_deg=(-30.0, 30.0), target_step_deg=(30.0, 15.0)
+)
 
 
 class CountingBackbone(torch.nn.Module):
@@ -94,7 +96,9 @@ def test_tables_equal_the_render_and_backbone_path_bit_for_bit(tmp_path: Path) -
 
 def test_float16_tables_are_the_float32_reference_rounded(tmp_path: Path) -> None:
     bb = CountingBackbone()
-    full = builder(tmp_path, bb).build(lattice_env(None).base_env.textures, [scene_targets(LATTICE)])
+    full = builder(tmp_path, bb).build(
+        lattice_env(None).base_env.textures, [scene_targets(LATTICE)]
+    )
     half = builder(tmp_path, bb, dtype=torch.float16).build(
         lattice_env(None).base_env.textures, [scene_targets(LATTICE)]
     )
@@ -127,7 +131,9 @@ def test_cache_hits_and_every_key_invalidates_it(tmp_path: Path) -> None:
     files = {p.name for p in tmp_path.glob("*.pt")}
     for name, change in changes.items():
         before = bb.crops
-        builder(tmp_path, bb, **change).build(textures, targets if name != "lattice" else [scene_targets(change["lattice"])])
+        builder(tmp_path, bb, **change).build(
+            textures, targets if name != "lattice" else [scene_targets(change["lattice"])]
+        )
         assert bb.crops > before, f"a change of {name} must rebuild the table"
         new = {p.name for p in tmp_path.glob("*.pt")} - files
         assert len(new) == 1, name
@@ -176,10 +182,15 @@ def test_lattice_indices() -> None:
     assert len(lat.azimuths) == 36 and len(lat.elevations) == 13 and lat.gazes == 468
     assert len(lat.target_elevations) == 9  # -60 ... 60 in 15 deg: the evaluation's +-15, +-45
     tex = torch.tensor([0, 1, 2])
-    az, el = torch.deg2rad(torch.tensor([-180.0, 170.0, 180.0])), torch.deg2rad(torch.tensor([-60.0, 0.0, 60.0]))
+    az, el = (
+        torch.deg2rad(torch.tensor([-180.0, 170.0, 180.0])),
+        torch.deg2rad(torch.tensor([-60.0, 0.0, 60.0])),
+    )
     idx = lat.gaze_index(tex, az, el)
     assert idx.tolist() == [0, 468 + 35 * 13 + 6, 2 * 468 + 0 * 13 + 12]  # 180 wraps to -180
-    t = lat.target_index(torch.tensor([0]), torch.deg2rad(torch.tensor([30.0])), torch.deg2rad(torch.tensor([-45.0])))
+    t = lat.target_index(
+        torch.tensor([0]), torch.deg2rad(torch.tensor([30.0])), torch.deg2rad(torch.tensor([-45.0]))
+    )
     assert t.tolist() == [21 * 9 + 1]
     with pytest.raises(ValueError, match="off the"):
         lat.gaze_index(tex[:1], torch.tensor([0.05]), torch.tensor([0.0]))

@@ -15,7 +15,10 @@ from eyerl.eval import SceneSearchProtocol, run_scene_search
 from eyerl.models import PRESETS, make_eye_operator
 from eyerl.train.features import PyramidFeatures
 
-PANOS = [assets_dir() / "venice_sunset_1024x512.hdr", assets_dir() / "pedestrian_overpass_1024x512.hdr"]
+PANOS = [
+    assets_dir() / "venice_sunset_1024x512.hdr",
+    assets_dir() / "pedestrian_overpass_1024x512.hdr",
+]
 CFG = PRESETS["tiny-search"]
 
 
@@ -27,7 +30,9 @@ def fort():
 
 def make(fort, tables: bool, batch_size: int = 4, **kw):
     bb = fort.backbone
-    builder = TableBuilder(CFG.pyramid, bb, backbone_key(bb), GazeLattice(), progress=False, dtype=torch.float32)
+    builder = TableBuilder(
+        CFG.pyramid, bb, backbone_key(bb), GazeLattice(), progress=False, dtype=torch.float32
+    )
     opts = dict(
         batch_size=batch_size, pyramid=CFG.pyramid, panorama_width=256, continuous_start=False,
         target_fov_deg=(40.0, 40.0), tables=builder if tables else None, seed=3,
@@ -54,7 +59,9 @@ def test_lattice_env_specs_and_small_frames(fort) -> None:
     assert torch.equal(td["next", "view_index"], lat.gaze_index(tex, gaze[..., 0], gaze[..., 1]))
     step_t = math.radians(lat.target_step_deg[1])
     el = torch.asin(td["next", "target_direction"][..., 2].double().clamp(-1, 1))
-    assert torch.allclose((el + math.pi / 3) / step_t, torch.round((el + math.pi / 3) / step_t), atol=1e-4)
+    assert torch.allclose(
+        (el + math.pi / 3) / step_t, torch.round((el + math.pi / 3) / step_t), atol=1e-4
+    )
 
 
 def test_policy_on_tables_equals_policy_on_rendered_features(fort) -> None:

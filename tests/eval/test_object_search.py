@@ -1,12 +1,12 @@
-"""The object-search protocol: start gazes face away, an oracle beats the random walk, and
-recipes/evaluate.py object-search writes its results for the AVP smoke checkpoint."""
+"""The paper's object-search protocol: start gazes look away, a fixation (not a fly-past) counts,
+an oracle beats the random walk, and recipes/evaluate.py object-search writes its results for the
+AVP smoke checkpoint."""
 
 from __future__ import annotations
 
 import dataclasses
 import importlib.util
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -17,13 +17,14 @@ from eyerl.data import assets_dir
 from eyerl.envs import make_search_env
 from eyerl.eval import (
     ObjectSearchProtocol,
+    first_fixation,
     oracle_policy,
     run_object_search,
     success_by_step,
     summarize_object_search,
 )
 from eyerl.models import PRESETS
-from eyerl.render import angle_between, gaze_direction
+from eyerl.render import wrap_angle
 
 RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 HELD_OUT = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
@@ -37,33 +38,51 @@ def object_env(seed: int = 0, batch_size: int = 16, budget: int = 20):
     )  # fmt: skip
 
 
-def test_oracle_finds_objects_the_random_walk_does_not() -> None:
-    protocol = ObjectSearchProtocol(budget=20)
-    env = object_env()
+def test_oracle_fixates_objects_the_random_walk_does_not() -> None:
+    protocol = (
+        ObjectSearchProtocol()
+    )  # the paper's: 45 steps, start 70-150 deg away, 5-step fixation
+    env = object_env(budget=protocol.budget)
     oracle = run_object_search(env, oracle_policy(env), protocol, torch.Generator().manual_seed(0))
-    walk = run_object_search(object_env(), None, protocol, torch.Generator().manual_seed(0))
+    walk = run_object_search(
+        object_env(budget=protocol.budget), None, protocol, torch.Generator().manual_seed(0)
+    )
     # Same env seed and generator: the same objects and start gazes for both.
     torch.testing.assert_close(oracle.target, walk.target)
     torch.testing.assert_close(oracle.path[:, 0], walk.path[:, 0])
-    # Every search starts with the object behind the eye.
-    start = gaze_direction(oracle.path[:, 0, 0], oracle.path[:, 0, 1])
-    target = gaze_direction(oracle.target[:, 0], oracle.target[:, 1])
-    assert bool((angle_between(start, target) > math.radians(90)).all())
+    # Every search starts looking away: 70-150 deg of azimuth off the object, both sides.
+    off = torch.rad2deg(wrap_angle(oracle.path[:, 0, 0] - oracle.target[:, 0]))
+    assert bool(((off.abs() >= 70 - 1e-6) & (off.abs() <= 150 + 1e-6)).all())
+    assert bool((off > 0).any() and (off < 0).any())
 
     o, w = summarize_object_search(oracle, protocol), summarize_object_search(walk, protocol)
-    assert o["success"] >= 0.9 and w["success"] <= 0.2
-    assert o["success"] > w["success"] + 0.5
-    # Turning up to ~180 deg at 10 deg a step takes many steps, never zero.
-    assert 8 <= o["mean_steps"] <= 20
+    assert o["success"] == 1.0 and w["success"] <= 0.1
+    # 70-150 deg at 10 deg a step: the gaze arrives after 6-15 steps, never at once.
+    assert 5 <= o["mean_steps"] <= 15
     assert o["mean_seconds"] == pytest.approx(o["mean_steps"] * protocol.step_seconds)
     curve = success_by_step(oracle, protocol.budget)
-    assert curve.shape == (21,) and curve[0] == 0 and bool((curve.diff() >= 0).all())
+    assert curve.shape == (46,) and curve[0] == 0 and bool((curve.diff() >= 0).all())
     assert curve[-1] == pytest.approx(o["success"])
+
+
+def test_a_fly_past_is_not_a_fixation() -> None:
+    seen = torch.tensor(
+        [
+            [0, 1, 1, 1, 1, 0, 1, 1, 1, 1, 1, 0],  # 4 steps then 5: the 5-run starts at 6
+            [1, 1, 1, 1, 0, 1, 1, 1, 1, 0, 0, 0],  # never 5 in a row
+            [0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1],  # ends exactly at the budget
+        ],
+        dtype=torch.bool,
+    )
+    assert first_fixation(seen, 5).tolist() == [6, -1, 7]
+    assert first_fixation(seen[:, :4], 5).tolist() == [-1, -1, -1]
 
 
 def test_protocol_checks_its_env_and_arguments() -> None:
     with pytest.raises(ValueError, match="budget"):
         ObjectSearchProtocol(budget=0)
+    with pytest.raises(ValueError, match="away_deg"):
+        ObjectSearchProtocol(away_deg=(150.0, 70.0))
     with pytest.raises(ValueError, match="episode_steps"):
         run_object_search(object_env(batch_size=2, budget=5), None, ObjectSearchProtocol(budget=20))
 

@@ -15,21 +15,32 @@ def test_demo_trains_evaluates_and_reports(tmp_path, capsys, monkeypatch):
     monkeypatch.delitem(sys.modules, "evaluate", raising=False)
     demo = load("demo")
     out = tmp_path / "demo"
-    table = demo.run(demo.DemoConfig(out=out, preset="smoke", seeds=1))
+    tables = demo.run(demo.DemoConfig(out=out, preset="smoke-search", seeds=1))
 
     results = json.loads((out / "eval" / "results.json").read_text())
-    for method in ("policy", "random_walk"):
-        assert 0.0 <= results[method]["exact_match"] <= 1.0
-        assert results[method]["exact_match"] == table[method]["exact_match"]
-    assert (out / "eval" / "exact_match_grid.png").stat().st_size > 0
+    assert set(results) - {"meta"} == {"heldout-mosaics", "heldout-video", "ood-maps"}
+    for name, table in tables.items():
+        for method in ("policy", "random_walk"):
+            assert 0.0 <= results[name][method]["exact_match"] <= 1.0
+            assert results[name][method]["exact_match"] == table[method]["exact_match"]
+        assert (out / "eval" / f"{name}_exact_match_grid.png").stat().st_size > 0
+    assert (out / "eval" / "learning_curve.png").stat().st_size > 0
     with av.open(str(out / "rollout.mp4")) as video:
         assert video.streams.video[0].frames > 0
-    printed = capsys.readouterr().out
-    for path in ("checkpoints", "results.json", "gaze_path.png", "rollout.mp4"):
+    captured = capsys.readouterr()
+    printed = captured.out
+    for path in (
+        "checkpoints",
+        "results.json",
+        "gaze_path.png",
+        "rollout.mp4",
+        "learning_curve.png",
+    ):
         assert path in printed, path
+    assert "LazyTensorStorage" not in captured.out + captured.err  # no per-iteration torchrl INFO
 
     # A finished run is reused (not trained again); a longer budget continues it.
-    smoke = demo.PRESETS["smoke"]
+    smoke = demo.PRESETS["smoke-search"]
     assert demo._finished(out / "run", smoke.iterations)
     assert not demo._finished(out / "run", smoke.iterations + 1)
     assert not demo._finished(tmp_path / "nothing", 1)

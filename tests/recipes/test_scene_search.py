@@ -62,6 +62,8 @@ def test_smoke_resume_and_evaluate(tmp_path):
                 "1",
                 "--panorama-width",
                 "256",
+                "--scenes",
+                "ood-maps",
                 "--video",
                 str(out / "rollout.mp4"),
             ]
@@ -72,13 +74,52 @@ def test_smoke_resume_and_evaluate(tmp_path):
         assert sum(1 for _ in video.decode(video=0)) == smoke.episode_steps + 1
     results = json.loads((out / "results.json").read_text())
     for method in ("policy", "random_walk"):
-        assert 0.0 <= results[method]["exact_match"] <= 1.0
-        assert -1.0 <= results[method]["similarity"] <= 1.0
+        assert 0.0 <= results["ood-maps"][method]["exact_match"] <= 1.0
+        assert -1.0 <= results["ood-maps"][method]["similarity"] <= 1.0
     assert (
         (out / "results.md").exists()
-        and (out / "exact_match_grid.png").exists()
-        and (out / "gaze_path.png").exists()
+        and (out / "ood-maps_exact_match_grid.png").exists()
+        and (out / "ood-maps_gaze_path.png").exists()
     )
+
+
+def test_search_preset_on_lattice_tables_trains_resumes_and_evaluates(tmp_path):
+    # The cpu-search path at toy size: tables, a similarity eye, flat minibatches, the curve.
+    ss = load("scene_search")
+    smoke = dataclasses.replace(
+        ss.PRESETS["smoke-search"], iterations=3, checkpoint_every=2, video=False
+    )
+    straight = tmp_path / "straight"
+    ss.main(dataclasses.replace(smoke, out=straight))
+    curve = json.loads((straight / "curve.json").read_text())
+    assert [p[0] for p in curve["points"]] == [32.0, 64.0, 96.0]  # frames seen
+    assert 0.0 <= curve["random_walk"] <= 1.0
+
+    resumed = tmp_path / "resumed"
+    shutil.copytree(straight, resumed)
+    shutil.rmtree(sorted((resumed / "checkpoints").iterdir())[-1])  # back to iteration 2
+    ss.main(dataclasses.replace(smoke, out=resumed, resume=True))
+    assert torch.equal(fort_weights(straight), fort_weights(resumed))
+    assert json.loads((resumed / "curve.json").read_text())["points"] == curve["points"]
+
+    ev = load("evaluate")
+    out = tmp_path / "eval"
+    args = ["scene-search", "--checkpoint", str(straight), "--out", str(out), "--seeds", "1"]
+    assert ev.main([*args, "--panorama-width", "256", "--scenes", "smoke"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["smoke"]) == {"policy", "random_walk"}
+
+
+def test_paper_preset_runs_on_tables_with_a_random_backbone(tmp_path):
+    # The attention FoRT of the paper on the same tables (a coarse lattice keeps it short on CPU).
+    ss = load("scene_search")
+    cfg = dataclasses.replace(
+        ss.PRESETS["paper"], out=tmp_path / "paper", tables=True, random_backbone=True, device="cpu",
+        iterations=2, batch_size=2, episode_steps=4, panorama_width=256, scenes="smoke",
+        target_fov_deg=(40.0, 40.0), action_set="coarse", video=False, checkpoint_every=2,
+        ppo=dataclasses.replace(ss.PRESETS["paper"].ppo, epochs=1, minibatch_episodes=2),
+    )  # fmt: skip
+    assert ss.main(cfg).exists()
 
 
 def test_smoke_policy_drives_the_real_robot_env_on_fakes(tmp_path):

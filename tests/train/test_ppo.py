@@ -163,3 +163,15 @@ def test_a_shared_trunk_runs_once_and_learns_exactly_as_running_it_twice(panoram
     assert id(fort.eye_logits.weight) in ids
     assert not torch.equal(params[1], torch.cat([p.flatten() for p in operator(0).parameters()]))
     torch.testing.assert_close(params[1], params[0], rtol=0, atol=1e-6)
+
+
+def test_frame_minibatches_visit_every_step_once_per_pass() -> None:
+    from tensordict import TensorDict
+
+    from eyerl.train.ppo import frame_minibatches
+
+    batch = TensorDict({"step": torch.arange(24).reshape(4, 6)}, batch_size=[4, 6])
+    buffer = frame_minibatches(batch, 5)
+    seen = [mb["step"] for mb in buffer]
+    assert all(mb.ndim == 1 and len(mb) <= 5 for mb in seen)
+    assert sorted(torch.cat(seen).tolist()) == list(range(24))

@@ -1,0 +1,62 @@
+"""The "similarity" readout: the target-vs-view comparison as the eye's input."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from eyerl.models import PRESETS
+from eyerl.models.policy import FoRTTrunk
+from eyerl.models.readout import FlatReadoutConfig, target_similarity
+
+
+def test_target_similarity_is_cosine_and_its_gap_to_the_best_token() -> None:
+    target = torch.tensor([[1.0, 0.0]])
+    feats = torch.tensor([[[[2.0, 0.0], [0.0, 3.0], [-1.0, 1.0]]]])  # (1, 1, 3, 2)
+    sim = target_similarity(feats, target)
+    expected = torch.tensor([1.0, 0.0, -(2**-0.5)])
+    torch.testing.assert_close(sim[0, 0, :, 0], expected)
+    torch.testing.assert_close(sim[0, 0, :, 1], expected - 1.0)
+    # Scale-free in both arguments: the backbone's norms drop out.
+    torch.testing.assert_close(target_similarity(5 * feats, 0.1 * target), sim)
+
+
+def obs(n: int, cfg, generator) -> TensorDict:
+    c, g2, levels = 32, (cfg.pyramid.resolution // 8) ** 2, cfg.pyramid.levels
+    gaze = torch.nn.functional.normalize(torch.randn(n, 3, generator=generator), dim=-1)
+    return TensorDict(
+        {
+            "pyramid_features": torch.randn(n, levels, g2, c, generator=generator),
+            "target_features": torch.randn(n, c, generator=generator),
+            "gaze": gaze,
+            "proprio": torch.zeros(n, 7),
+        },
+        batch_size=[n],
+    )
+
+
+def test_similarity_eye_is_memoryless_and_any_batch_shape_gives_the_same_steps() -> None:
+    torch.manual_seed(0)
+    fort = PRESETS["tiny-search"].setup().eval()
+    trunk = FoRTTrunk(fort, ("eye",), precomputed_features=True, chunk=5)
+    assert trunk.memoryless
+    td = obs(12, fort.config, torch.Generator().manual_seed(1))
+    flat = trunk(td.clone())["eye_hidden"]
+    seq = trunk(td.clone().reshape(3, 4))["eye_hidden"]  # (B, T): every step on its own
+    torch.testing.assert_close(seq.reshape(12, -1), flat)
+    # The readout reads the target: another target changes the output.
+    other = td.clone()
+    other["target_features"] = -other["target_features"]
+    assert not torch.allclose(trunk(other)["eye_hidden"], flat)
+
+
+def test_similarity_readout_needs_a_target() -> None:
+    torch.manual_seed(0)
+    fort = PRESETS["tiny-search"].setup().eval()
+    td = obs(2, fort.config, torch.Generator().manual_seed(1))
+    del td["target_features"]
+    with pytest.raises(ValueError, match="needs a target"):
+        FoRTTrunk(fort, ("eye",), precomputed_features=True)(td)
+    with pytest.raises(ValueError, match="similarity"):
+        FlatReadoutConfig(inputs="cosine")  # type: ignore[arg-type]
