@@ -174,13 +174,27 @@ class URArm:
         self._connected(self._control).servoStop(self.config.stop_deceleration)
 
     def disconnect(self) -> None:
-        if self._control is not None:
-            self._control.servoStop(self.config.stop_deceleration)
-            self._control.stopScript()
-            self._control.disconnect()
-        if self._receive is not None:
-            self._receive.disconnect()
+        """Stop the arm and close both RTDE interfaces; every step runs even if one fails
+        (the first error is raised after all of them)."""
+        control, receive = self._control, self._receive
         self._control = self._receive = None
+        steps = []
+        if control is not None:
+            steps += [
+                lambda: control.servoStop(self.config.stop_deceleration),
+                control.stopScript,
+                control.disconnect,
+            ]
+        if receive is not None:
+            steps.append(receive.disconnect)
+        errors = []
+        for step in steps:
+            try:
+                step()
+            except Exception as error:
+                errors.append(error)
+        if errors:
+            raise errors[0]
 
     @staticmethod
     def _connected(interface: Any) -> Any:

@@ -50,7 +50,9 @@ class ChunkFollowerConfig:
     stale_after: s; a newest chunk older than this stops the arm. control_period: s, the arm's
     servo period (servoJ carries each target out over it); one cycle never moves a joint
     further than the limits allow in this time, so a late cycle moves less, never faster.
-    max_chunks: live chunks kept at most.
+    max_chunks: live chunks kept at most. timestamp_window: s; a chunk stamped further than
+    this from the follower's clock (either way) is refused, as it was stamped on another clock
+    (``time.time()`` against ``time.monotonic()``) and would never go stale.
     """
 
     step_period: float = 1.0 / 30.0
@@ -61,6 +63,7 @@ class ChunkFollowerConfig:
     stale_after: float = 0.5
     control_period: float = 1.0 / 500.0
     max_chunks: int = 64
+    timestamp_window: float = 10.0
 
     def __post_init__(self) -> None:
         positive = (
@@ -69,6 +72,7 @@ class ChunkFollowerConfig:
             "max_joint_accel",
             "stale_after",
             "control_period",
+            "timestamp_window",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -173,6 +177,13 @@ class ChunkFollower:
             raise ValueError(f"a chunk is (K, {NUM_JOINTS}) joints + gripper, got {array.shape}")
         if not (np.all(np.isfinite(array)) and math.isfinite(timestamp)):
             raise ValueError("chunk and timestamp must be finite")
+        now = self.clock()
+        if abs(timestamp - now) > self.config.timestamp_window:
+            raise ValueError(
+                f"chunk timestamp {timestamp:.3f} s is {timestamp - now:+.1f} s from the "
+                f"follower's clock ({now:.3f} s): stamp chunks with the follower's clock "
+                "(time.monotonic() by default)"
+            )
         array[:, NUM_ARM_JOINTS] = np.clip(array[:, NUM_ARM_JOINTS], 0.0, 1.0)
         self._chunks.append((timestamp, array))
         self._chunks.sort(key=lambda item: item[0])

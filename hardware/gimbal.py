@@ -6,11 +6,22 @@ maps to its motor through a sign and a zero offset (:class:`AxisConfig`).
 
 Safety rules this layer enforces (there is no smoothing here; smoothing belongs to the caller):
 
+* it opens (and leaves a fault) in a safe state: Stop, a zero velocity that replaces whatever
+  target a crashed process left behind (LK-TECH's Run resumes the mode held before a Stop),
+  then Run, then both motors' angles and speeds are read;
 * every velocity sent is clamped to the axis' rate limit and to its soft position limits;
-* a watchdog thread stops both motors when no command arrives for ``watchdog_timeout``;
-* a lost, late or garbled reply, or a failing bus, puts the gimbal in a fault state: both
-  motors are stopped at once and the fault (:class:`GimbalFault`) is raised in the caller's
-  thread, now or on its next call; it stays until :meth:`Gimbal.clear_fault`.
+* a watchdog thread stops both motors when no command arrives for ``watchdog_timeout``; it is
+  armed before the first byte of a velocity command goes out, and no error stops it;
+* a lost, late or garbled reply, a failing bus, or any other error in the middle of a command
+  puts the gimbal in a fault state (or, for a non-bus error, stops it): both motors are sent
+  Stop at once and the fault (:class:`GimbalFault`) is raised in the caller's thread, now or
+  on its next call; its message says which Stops went out and were acknowledged; it stays
+  until :meth:`Gimbal.clear_fault` succeeds.
+
+The watchdog lives in this process: a process killed outright leaves the motors at their last
+command. The LK-TECH command set this driver speaks has no stop-on-silence setting it can
+rely on (see docs/reliability.md); :class:`eyerl.hardware.guardian.StopGuardian` is a watchdog
+in a separate process for that case.
 """
 
 from __future__ import annotations
@@ -22,7 +33,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 import can
 import serial
@@ -32,7 +43,9 @@ from .codec import (
     CanCodec,
     Command,
     FrameError,
+    MotorStatus,
     ReadAngle,
+    ReadStatus,
     Reply,
     Run,
     SerialCodec,
@@ -40,11 +53,12 @@ from .codec import (
     Stop,
 )
 from .lk_tech import LKCanCodec, LKSerialCodec
-from .transports import CanTransport, LinkError, MotorLink, SerialTransport
+from .transports import CanTransport, LinkError, MotorLink, ReplyTimeout, SerialTransport
 
 __all__ = ["AxisConfig", "Gimbal", "GimbalConfig", "GimbalFault", "clamp_rate"]
 
 _COMM_ERRORS = (LinkError, FrameError)
+ReplyT = TypeVar("ReplyT", AngleReading, MotorStatus)
 
 
 @dataclass(frozen=True)
@@ -124,10 +138,37 @@ class GimbalFault(RuntimeError):
         self.stop_errors: list[Exception] = []
 
 
+@dataclass
+class StopReport:
+    """What one attempt to stop both motors achieved: motor ids whose Stop was acknowledged,
+    sent without a reply, or could not be sent; and the errors met on the way."""
+
+    acknowledged: list[int] = field(default_factory=list)
+    unanswered: list[int] = field(default_factory=list)
+    unsent: list[int] = field(default_factory=list)
+    errors: list[Exception] = field(default_factory=list)
+
+    def describe(self) -> str:
+        """E.g. "Stop acknowledged by motor 1; Stop sent to motor 2, no reply"."""
+        parts = []
+        if self.acknowledged:
+            parts.append(f"Stop acknowledged by motor {_ids(self.acknowledged)}")
+        if self.unanswered:
+            parts.append(f"Stop sent to motor {_ids(self.unanswered)}, no reply")
+        if self.unsent:
+            parts.append(f"Stop could NOT be sent to motor {_ids(self.unsent)}")
+        return "; ".join(parts) or "no Stop sent"
+
+
+def _ids(motor_ids: list[int]) -> str:
+    return ", ".join(str(i) for i in motor_ids)
+
+
 class Gimbal:
     """Azimuth + elevation motors on one :class:`MotorLink` (see the module docstring).
 
-    The constructor enables both motors and reads their angles; if that fails the link is
+    The constructor brings both motors to a safe state (stopped, zero velocity target,
+    enabled) and reads their angles and speeds (``startup_state``); if that fails the link is
     closed and :class:`GimbalFault` is raised.
     """
 
@@ -150,10 +191,10 @@ class Gimbal:
         self._armed = False
         self._last_command = time.monotonic()
         self._closed = threading.Event()
+        self.startup_state: tuple[tuple[float, float], tuple[float, float]] | None = None
         try:
             with self._faults_on_error():
-                self._exchange_all(Run())
-                self._read_world_angles()
+                self.startup_state = self._enter_safe_state()
         except GimbalFault:
             link.close()
             raise
@@ -216,11 +257,20 @@ class Gimbal:
                 clamp_rate(axis, angle, rate, horizon)
                 for (_, axis), angle, rate in zip(self._axes, angles, requested, strict=True)
             )
-            for (motor_id, axis), rate in zip(self._axes, (az, el), strict=True):
-                self._exchange(motor_id, SetVelocity(axis.sign * rate))
-            self.last_rates = (az, el)
+            # Armed before the first byte: if this thread dies half-way (any exception,
+            # Ctrl-C), the watchdog still stops the motor that already got its command.
             self._last_command = time.monotonic()
             self._armed = True
+            try:
+                for (motor_id, axis), rate in zip(self._axes, (az, el), strict=True):
+                    self._exchange(motor_id, SetVelocity(axis.sign * rate))
+            except _COMM_ERRORS:
+                raise  # _faults_on_error stops both motors and enters the fault state
+            except BaseException:
+                self._stop_quietly()  # not a bus fault: stop now rather than at the watchdog
+                raise
+            self.last_rates = (az, el)
+            self._last_command = time.monotonic()
         return az, el
 
     def read_angles(self) -> tuple[float, float]:
@@ -236,7 +286,7 @@ class Gimbal:
         with self._io:
             self._last_command = time.monotonic()
             if self._fault is not None:
-                self._fault.stop_errors += self._stop_quietly()
+                self._fault.stop_errors += self._stop_quietly().errors
             else:
                 with self._faults_on_error():
                     self._armed = False
@@ -244,13 +294,14 @@ class Gimbal:
         self._raise_pending()
 
     def clear_fault(self) -> None:
-        """Leave the fault state: discard pending input, enable and read both motors."""
+        """Leave the fault state: discard pending input and bring both motors back to the safe
+        state of the constructor. If that fails the gimbal stays (or enters) the fault state
+        and the new fault is raised."""
         with self._io:
+            with self._faults_on_error(raise_pending=False):
+                self.link.flush()
+                self._enter_safe_state()
             self._fault, self._fault_reported = None, False
-            self.link.flush()
-            with self._faults_on_error():
-                self._exchange_all(Run())
-                self._read_world_angles()
 
     def close(self) -> None:
         """Stop the watchdog and both motors and close the link.
@@ -262,10 +313,13 @@ class Gimbal:
         self._closed.set()
         self._watchdog.join(timeout=2.0)
         with self._io:
-            errors = self._stop_quietly()
-            if errors and self._fault is None:
-                self._enter_fault(errors[0], stop=False)
-            self.link.close()
+            report = self._stop_quietly()
+            try:
+                self.link.close()
+            except Exception as error:  # the port is gone either way; report it below
+                report.errors.append(error)
+            if report.errors and self._fault is None:
+                self._enter_fault(report.errors[0], report)
         if not self._fault_reported:
             self._raise_pending()
 
@@ -295,19 +349,46 @@ class Gimbal:
         for motor_id, _ in self._axes:
             self._exchange(motor_id, command)
 
+    def _enter_safe_state(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Stop, zero the velocity target, enable; return ((az, el) rad, (az, el) rad/s).
+
+        The zero velocity comes before Run so that Run (which on LK-TECH resumes the control
+        mode held before a Stop) cannot bring back a command left by an earlier process.
+        """
+        self._armed = False
+        self._exchange_all(Stop())
+        self._exchange_all(SetVelocity(0.0))
+        self._exchange_all(Run())
+        self.last_rates = (0.0, 0.0)
+        return self._read_world_angles(), self._read_world_speeds()
+
+    def _read_world_speeds(self) -> tuple[float, float]:
+        """Both axes' speeds in the world convention, rad/s (from a status read)."""
+        az, el = (
+            axis.sign * self._read(motor_id, ReadStatus(), MotorStatus).speed
+            for motor_id, axis in self._axes
+        )
+        return az, el
+
     def _read_world_angles(self) -> tuple[float, float]:
-        angles = []
-        for motor_id, axis in self._axes:
-            reply = self._exchange(motor_id, ReadAngle())
-            if not isinstance(reply, AngleReading):
-                raise FrameError(f"motor {motor_id} answered read_angle without an angle")
-            angles.append(axis.to_world(reply.angle))
-        return angles[0], angles[1]
+        """Both axes' angles in the world convention, rad."""
+        az, el = (
+            axis.to_world(self._read(motor_id, ReadAngle(), AngleReading).angle)
+            for motor_id, axis in self._axes
+        )
+        return az, el
+
+    def _read(self, motor_id: int, command: Command, expected: type[ReplyT]) -> ReplyT:
+        reply = self._exchange(motor_id, command)
+        if not isinstance(reply, expected):
+            raise FrameError(f"motor {motor_id} answered {command.kind.value} with {reply}")
+        return reply
 
     @contextlib.contextmanager
-    def _faults_on_error(self) -> Iterator[None]:
+    def _faults_on_error(self, *, raise_pending: bool = True) -> Iterator[None]:
         """Raise a pending fault; turn any link error in the block into a new fault."""
-        self._raise_pending()
+        if raise_pending:
+            self._raise_pending()
         try:
             yield
         except _COMM_ERRORS as error:
@@ -315,28 +396,63 @@ class Gimbal:
             self._fault_reported = True
             raise fault from error
 
-    def _enter_fault(self, error: Exception, *, stop: bool = True) -> GimbalFault:
-        fault = GimbalFault(f"gimbal fault, motors stopped: {error}")
+    def _enter_fault(self, error: Exception, report: StopReport | None = None) -> GimbalFault:
+        """Stop both motors (unless ``report`` says how that already went) and hold a fault
+        worded by what was actually sent."""
+        report = report if report is not None else self._stop_quietly()
+        fault = GimbalFault(f"gimbal fault: {error}; {report.describe()}")
         fault.__cause__ = error
+        fault.stop_errors = report.errors
         self._fault, self._fault_reported = fault, False
-        if stop:
-            fault.stop_errors = self._stop_quietly()
         return fault
 
-    def _stop_quietly(self) -> list[Exception]:
-        """Try to stop both motors whatever happens; return the errors met."""
+    def _stop_quietly(self) -> StopReport:
+        """Send Stop to both motors whatever happens (nothing raised); say what was sent.
+
+        Both Stops go out back to back before any reply is awaited, and before the input is
+        flushed, so neither a silent motor nor a failing flush delays or prevents the other's
+        Stop; a Stop left unanswered is sent once more after the flush.
+        """
         self._armed = False
-        errors: list[Exception] = []
-        try:
-            self.link.flush()
-        except _COMM_ERRORS as error:
-            errors.append(error)
-        for motor_id, _ in self._axes:
+        report = StopReport()
+        motor_ids = [motor_id for motor_id, _ in self._axes]
+        self._stop_round(motor_ids, report)
+        if report.unanswered or report.unsent:
             try:
-                self._exchange(motor_id, Stop())
-            except _COMM_ERRORS as error:
-                errors.append(error)
-        return errors
+                self.link.flush()
+            except Exception as error:
+                report.errors.append(error)
+            retry, report.unanswered, report.unsent = report.unanswered + report.unsent, [], []
+            self._stop_round(retry, report)
+        return report
+
+    def _stop_round(self, motor_ids: list[int], report: StopReport) -> None:
+        """Send Stop to ``motor_ids``, then collect their replies; record outcomes in report."""
+        deadline = time.monotonic() + self.config.reply_timeout
+        sent = {}
+        for motor_id in motor_ids:
+            try:
+                self.link.send(motor_id, Stop())
+                sent[motor_id] = Stop()
+            except Exception as error:  # whatever the bus raises, the other motor still gets Stop
+                report.unsent.append(motor_id)
+                report.errors.append(error)
+        if not sent:
+            return
+        try:
+            answered, errors = self.link.await_replies(sent, deadline)
+        except Exception as error:
+            answered, errors = set(), [error]
+        report.errors += errors
+        for motor_id in sent:
+            (report.acknowledged if motor_id in answered else report.unanswered).append(motor_id)
+        if len(sent) > len(answered) and not errors:
+            report.errors.append(
+                ReplyTimeout(
+                    f"motor {_ids([m for m in sent if m not in answered])} sent no reply to "
+                    f"stop within {self.config.reply_timeout * 1e3:.0f} ms"
+                )
+            )
 
     def _raise_pending(self) -> None:
         if self._fault is not None:
@@ -344,21 +460,28 @@ class Gimbal:
             raise self._fault
 
     def _watch(self) -> None:
-        """Watchdog thread: stop both motors once per silence longer than watchdog_timeout."""
+        """Watchdog thread: stop both motors once per silence longer than watchdog_timeout.
+
+        Nothing ends it but close(): an error in one round is recorded as a fault (the caller
+        sees it) and the next round runs as usual.
+        """
         timeout = self.config.watchdog_timeout
         period = min(0.005, timeout / 20)
-        try:
-            while not self._closed.wait(period):
-                if not self._armed or time.monotonic() - self._last_command < timeout:
-                    continue
+        while not self._closed.wait(period):
+            try:
+                self._watch_once(timeout)
+            except Exception as error:
                 with self._io:
-                    if not self._armed or time.monotonic() - self._last_command < timeout:
-                        continue
-                    self.watchdog_trips += 1
-                    errors = self._stop_quietly()
-                    if errors and self._fault is None:
-                        self._enter_fault(errors[0])  # stops again, then waits for the caller
-        except BaseException as error:  # a dead watchdog is a fault the caller must see
-            if self._fault is None:
-                self._enter_fault(RuntimeError(f"gimbal watchdog died: {error!r}"), stop=False)
-            raise
+                    if self._fault is None:
+                        self._enter_fault(RuntimeError(f"gimbal watchdog round failed: {error!r}"))
+
+    def _watch_once(self, timeout: float) -> None:
+        if not self._armed or time.monotonic() - self._last_command < timeout:
+            return
+        with self._io:
+            if not self._armed or time.monotonic() - self._last_command < timeout:
+                return
+            self.watchdog_trips += 1
+            report = self._stop_quietly()
+            if report.errors and self._fault is None:
+                self._enter_fault(report.errors[0], report)  # waits for the caller

@@ -35,13 +35,16 @@ class SimMotorConfig:
     """A simulated motor.
 
     max_speed: rad/s the driver never exceeds. max_accel: rad/s^2 for every speed change,
-    including stops. initial_angle: rad (motor frame). temperature: deg C reported in status.
+    including stops. initial_angle: rad (motor frame). initial_speed: rad/s the motor is
+    already turning at (a command left by an earlier process). temperature: deg C reported in
+    status.
     encoder_bits: resolution of the single-turn encoder count in status replies.
     """
 
     max_speed: float = 12.0
     max_accel: float = 200.0
     initial_angle: float = 0.0
+    initial_speed: float = 0.0
     temperature: float = 35.0
     encoder_bits: int = 16
 
@@ -63,9 +66,9 @@ class MotorModel:
     def __init__(self, config: SimMotorConfig = SimMotorConfig()) -> None:
         self.config = config
         self.angle = config.initial_angle
-        self.speed = 0.0
+        self.speed = config.initial_speed
         self.enabled = True
-        self.target_speed = 0.0
+        self.target_speed = config.initial_speed
         self.target_angle: float | None = None  # None: speed mode
         self.position_speed_limit = config.max_speed
         self.last_acceleration = 0.0

@@ -9,7 +9,16 @@ caller can block forever. :class:`MotorLink` pairs a codec with a transport and 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from typing import Generic, Protocol, TypeVar
+
+try:  # pyserial's POSIX port raises termios.error (not an OSError) from a few calls
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - Windows
+
+    class _TermiosError(Exception):  # type: ignore[no-redef]
+        pass
+
 
 import can
 
@@ -35,6 +44,7 @@ __all__ = [
 ]
 
 FrameT = TypeVar("FrameT")
+_PORT_ERRORS = (OSError, _TermiosError)  # what a serial port raises (SerialException is OSError)
 _MAX_OVERDUE_FRAMES = 8  # frames read past a deadline before giving up (a chatty bus)
 
 
@@ -135,7 +145,7 @@ class SerialTransport:
     def send(self, frame: bytes) -> None:
         try:
             self.stream.write(frame)
-        except OSError as error:  # serial.SerialException is an OSError
+        except _PORT_ERRORS as error:
             raise TransportError(f"serial write failed: {error}") from error
 
     def receive(self, timeout: float) -> bytes | None:
@@ -160,7 +170,7 @@ class SerialTransport:
     def flush(self) -> None:
         try:
             self.stream.reset_input_buffer()
-        except OSError as error:
+        except _PORT_ERRORS as error:
             raise TransportError(f"serial flush failed: {error}") from error
 
     def close(self) -> None:
@@ -171,7 +181,7 @@ class SerialTransport:
         while len(data) < size:
             try:
                 data += self.stream.read(size - len(data))
-            except OSError as error:
+            except _PORT_ERRORS as error:
                 raise TransportError(f"serial read failed: {error}") from error
             if len(data) < size and time.monotonic() >= deadline:
                 break
@@ -219,6 +229,40 @@ class MotorLink(Generic[FrameT]):
             if reply.motor_id == motor_id and reply.request is command.kind:
                 return reply
             self.stale_replies += 1
+
+    def await_replies(
+        self, requests: Mapping[int, Command], deadline: float
+    ) -> tuple[set[int], list[Exception]]:
+        """Collect the replies to commands already sent to several motors (``{motor_id:
+        command}``) until all have answered or ``deadline`` (monotonic s) has passed.
+
+        Returns the motor ids that answered and the errors met (garbled frames, a failing
+        bus); nothing is raised, so one bad frame cannot hide the other motors' replies.
+        """
+        answered: set[int] = set()
+        errors: list[Exception] = []
+        overdue = 0
+        while len(answered) < len(requests) and overdue <= _MAX_OVERDUE_FRAMES:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                overdue += 1
+            try:
+                frame = self.transport.receive(max(0.0, remaining))
+                if frame is None:
+                    break
+                reply = self.codec.decode_reply(frame)
+            except LinkError as error:
+                errors.append(error)
+                break
+            except FrameError as error:
+                errors.append(error)
+                continue
+            command = requests.get(reply.motor_id)
+            if command is not None and reply.request is command.kind:
+                answered.add(reply.motor_id)
+            else:
+                self.stale_replies += 1
+        return answered, errors
 
     def flush(self) -> None:
         self.transport.flush()

@@ -192,3 +192,17 @@ def test_bad_chunks_are_refused() -> None:
     bad[3, 2] = math.nan
     with pytest.raises(ValueError, match="finite"):
         follower.add_chunk(bad, 0.0)
+
+
+def test_chunks_stamped_on_another_clock_are_refused() -> None:
+    import time
+
+    arm = FakeArm()
+    arm.connect()
+    follower = ChunkFollower(arm, ChunkFollowerConfig(), clock=time.monotonic)
+    with pytest.raises(ValueError, match="follower's clock"):
+        follower.add_chunk(ramp_chunk(), time.time())  # wall clock on a monotonic follower
+    with pytest.raises(ValueError, match="follower's clock"):
+        follower.add_chunk(ramp_chunk(), time.monotonic() + 60.0)
+    follower.add_chunk(ramp_chunk(), time.monotonic() - 0.5)  # late, within the window: kept
+    assert follower.target(time.monotonic()) is not None

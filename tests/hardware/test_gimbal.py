@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import math
 import time
-import uuid
-from collections.abc import Callable, Iterator
-from typing import Any
 
 import pytest
 
@@ -17,67 +14,13 @@ from eyerl.hardware.codec import (
     LengthError,
     UnknownCommandError,
 )
-from eyerl.hardware.gimbal import AxisConfig, Gimbal, GimbalConfig, GimbalFault, clamp_rate
-from eyerl.hardware.motor_model import SimMotorConfig
-from eyerl.hardware.motor_sim import Fault, SimulatedMotors
+from eyerl.hardware.gimbal import AxisConfig, GimbalFault, clamp_rate
+from eyerl.hardware.motor_sim import Fault
 from eyerl.hardware.transports import ReplyTimeout
 
+from .sim_gimbal import CONFIG, TRANSPORTS, WATCHDOG, Factory, world
+
 pytestmark = pytest.mark.timeout(60)
-
-WATCHDOG = 0.15  # s
-REPLY_TIMEOUT = 0.05  # s; generous, so a loaded 2-core CI machine does not fault by itself
-CONFIG = GimbalConfig(
-    azimuth=AxisConfig(sign=-1, zero_offset=0.3, min_angle=-1.0, max_angle=1.0, max_rate=3.0),
-    elevation=AxisConfig(sign=1, zero_offset=-0.2, min_angle=-0.6, max_angle=0.6, max_rate=2.0),
-    watchdog_timeout=WATCHDOG,
-    reply_timeout=REPLY_TIMEOUT,
-)
-TRANSPORTS = ["can", "rs485"]
-
-Factory = Callable[..., tuple[SimulatedMotors[Any], Gimbal]]
-
-
-@pytest.fixture
-def make_gimbal() -> Iterator[Factory]:
-    """make_gimbal(kind, config=CONFIG, world_start=(0, 0), motor_ids=(1, 2))."""
-    opened: list[tuple[SimulatedMotors[Any], Gimbal | None]] = []
-
-    def make(
-        kind: str,
-        config: GimbalConfig = CONFIG,
-        world_start: tuple[float, float] = (0.0, 0.0),
-        motor_ids: tuple[int, ...] = (1, 2),
-    ) -> tuple[SimulatedMotors[Any], Gimbal]:
-        axes = (config.azimuth, config.elevation)
-        motors = {
-            i: SimMotorConfig(initial_angle=axes[i - 1].to_motor(world_start[i - 1]))
-            for i in motor_ids
-        }
-        if kind == "can":
-            channel = f"gimbal-{uuid.uuid4().hex}"
-            sim: SimulatedMotors[Any] = SimulatedMotors.on_can(channel, motors)
-            opened.append((sim, None))
-            gimbal = Gimbal.from_can(channel, config=config)
-        else:
-            sim = SimulatedMotors.on_pty(motors)
-            opened.append((sim, None))
-            gimbal = Gimbal.from_serial(sim.port, config=config)
-        opened[-1] = (sim, gimbal)
-        return sim, gimbal
-
-    yield make
-    for sim, gimbal in opened:
-        if gimbal is not None:
-            try:
-                gimbal.close()
-            except GimbalFault:
-                pass
-        sim.close()
-        assert sim.error is None
-
-
-def _world(config: GimbalConfig, sim: SimulatedMotors[Any]) -> tuple[float, float]:
-    return config.azimuth.to_world(sim.state(1)[0]), config.elevation.to_world(sim.state(2)[0])
 
 
 @pytest.mark.parametrize("kind", TRANSPORTS)
@@ -95,20 +38,22 @@ def test_drives_to_commanded_angles_and_reads_them_back(make_gimbal: Factory, ki
         time.sleep(0.002)
     gimbal.stop()
     assert gimbal.read_angles() == pytest.approx(target, abs=5e-3)
-    assert _world(CONFIG, sim) == pytest.approx(target, abs=5e-3)
+    assert world(CONFIG, sim) == pytest.approx(target, abs=5e-3)
     # Azimuth has sign -1: turning left (positive world rate) is a negative motor rate.
-    first = sim.received(1, CommandKind.VELOCITY)[0].command
+    first = sim.received(1, CommandKind.VELOCITY)[1].command  # [0]: the zero of the safe start
     assert first.rate < 0
-    assert sim.received(2, CommandKind.VELOCITY)[0].command.rate < 0
+    assert sim.received(2, CommandKind.VELOCITY)[1].command.rate < 0
     assert gimbal.fault is None
 
 
 @pytest.mark.parametrize("kind", TRANSPORTS)
 def test_rates_are_clamped_to_the_velocity_limits(make_gimbal: Factory, kind: str) -> None:
     sim, gimbal = make_gimbal(kind)
+    opened = time.monotonic()
     assert gimbal.command_velocity(100.0, -100.0) == (3.0, -2.0)
     assert gimbal.command_velocity(-1e9, 1e9) == (-3.0, 2.0)
-    rates = [(c.motor_id, c.command.rate) for c in sim.received(kind=CommandKind.VELOCITY)]
+    sent = sim.received(kind=CommandKind.VELOCITY, since=opened)
+    rates = [(c.motor_id, c.command.rate) for c in sent]
     assert rates[0] == (1, pytest.approx(-3.0, abs=1e-3))  # sign -1 on azimuth
     assert rates[1] == (2, pytest.approx(-2.0, abs=1e-3))
     assert rates[2] == (1, pytest.approx(3.0, abs=1e-3))
@@ -118,10 +63,11 @@ def test_rates_are_clamped_to_the_velocity_limits(make_gimbal: Factory, kind: st
 @pytest.mark.parametrize("kind", TRANSPORTS)
 def test_soft_limits_clamp_what_the_motor_receives(make_gimbal: Factory, kind: str) -> None:
     sim, gimbal = make_gimbal(kind, world_start=(0.99, 0.7))  # 0.01 inside / 0.1 outside
+    opened = time.monotonic()
     az, el = gimbal.command_velocity(3.0, 1.0)
     assert az == pytest.approx(0.01 / WATCHDOG, abs=1e-3)  # reaches the limit at the watchdog
     assert el == 0.0  # already beyond the limit: no further out
-    sent = sim.received(kind=CommandKind.VELOCITY)
+    sent = sim.received(kind=CommandKind.VELOCITY, since=opened)
     assert sent[0].command.rate == pytest.approx(-az, abs=1e-3)
     assert sent[1].command.rate == 0.0
     assert gimbal.command_velocity(0.0, -1.0)[1] == -1.0  # back towards the range is allowed
@@ -134,7 +80,7 @@ def test_pushing_into_a_limit_never_passes_it(make_gimbal: Factory, kind: str) -
     worst = (-math.inf, math.inf)
     while time.monotonic() < deadline:
         gimbal.command_velocity(3.0, -2.0)
-        az, el = _world(CONFIG, sim)
+        az, el = world(CONFIG, sim)
         worst = (max(worst[0], az), min(worst[1], el))
         time.sleep(0.002)
     assert worst[0] <= CONFIG.azimuth.max_angle + 1e-3
@@ -155,9 +101,10 @@ def test_clamp_rate_hand_values() -> None:
 
 def test_non_finite_rates_are_refused_before_sending(make_gimbal: Factory) -> None:
     sim, gimbal = make_gimbal("can")
+    opened = time.monotonic()
     with pytest.raises(ValueError, match="finite"):
         gimbal.command_velocity(math.nan, 0.0)
-    assert not sim.received(kind=CommandKind.VELOCITY)
+    assert not sim.received(kind=CommandKind.VELOCITY, since=opened)
     assert gimbal.fault is None
 
 
