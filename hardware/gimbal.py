@@ -148,6 +148,11 @@ class StopReport:
     unsent: list[int] = field(default_factory=list)
     errors: list[Exception] = field(default_factory=list)
 
+    @property
+    def complete(self) -> bool:
+        """Every motor acknowledged its Stop (perhaps on the second try)."""
+        return not (self.unanswered or self.unsent)
+
     def describe(self) -> str:
         """E.g. "Stop acknowledged by motor 1; Stop sent to motor 2, no reply"."""
         parts = []
@@ -318,7 +323,9 @@ class Gimbal:
                 self.link.close()
             except Exception as error:  # the port is gone either way; report it below
                 report.errors.append(error)
-            if report.errors and self._fault is None:
+                if self._fault is None:
+                    self._enter_fault(error, report)
+            if not report.complete and self._fault is None:
                 self._enter_fault(report.errors[0], report)
         if not self._fault_reported:
             self._raise_pending()
@@ -409,14 +416,12 @@ class Gimbal:
     def _stop_quietly(self) -> StopReport:
         """Send Stop to both motors whatever happens (nothing raised); say what was sent.
 
-        Both Stops go out back to back before any reply is awaited, and before the input is
-        flushed, so neither a silent motor nor a failing flush delays or prevents the other's
-        Stop; a Stop left unanswered is sent once more after the flush.
+        Stops go out before the input is flushed, so a failing flush cannot prevent them; a
+        Stop left unanswered is sent once more after the flush.
         """
         self._armed = False
         report = StopReport()
-        motor_ids = [motor_id for motor_id, _ in self._axes]
-        self._stop_round(motor_ids, report)
+        self._stop_round([motor_id for motor_id, _ in self._axes], report)
         if report.unanswered or report.unsent:
             try:
                 self.link.flush()
@@ -427,6 +432,16 @@ class Gimbal:
         return report
 
     def _stop_round(self, motor_ids: list[int], report: StopReport) -> None:
+        """One Stop to each of ``motor_ids``. On CAN both go out back to back (arbitration
+        keeps the replies apart); RS-485 is half duplex, so a reply could collide with the
+        next command: there each Stop waits for its reply (at most reply_timeout)."""
+        if isinstance(self.link.transport, CanTransport):
+            self._stop_together(motor_ids, report)
+        else:
+            for motor_id in motor_ids:
+                self._stop_together([motor_id], report)
+
+    def _stop_together(self, motor_ids: list[int], report: StopReport) -> None:
         """Send Stop to ``motor_ids``, then collect their replies; record outcomes in report."""
         deadline = time.monotonic() + self.config.reply_timeout
         sent = {}
@@ -483,5 +498,5 @@ class Gimbal:
                 return
             self.watchdog_trips += 1
             report = self._stop_quietly()
-            if report.errors and self._fault is None:
+            if not report.complete and self._fault is None:
                 self._enter_fault(report.errors[0], report)  # waits for the caller
