@@ -40,6 +40,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from eyerl.data import default_panorama, load_panorama
 from eyerl.deploy import HandDriver, HandDriverConfig
 from eyerl.envs import ACTION_SETS, RealEnvConfig, RealEyeRobotEnv
+from eyerl.errors import run_cli
 from eyerl.hardware import (
     ChunkFollower,
     ChunkFollowerConfig,
@@ -56,6 +57,7 @@ from eyerl.hardware import (
 )
 from eyerl.hardware.camera import CameraStream, FakeCamera
 from eyerl.hardware.eye_controller import EyeControllerConfig
+from eyerl.io import atomic_path
 from eyerl.models import make_eye_operator, make_hand_module
 from eyerl.train.loading import HAND_FILE, HandSpec, load_fort, load_hand_spec, run_dir_of
 from eyerl.viewer.live import LiveView
@@ -100,6 +102,17 @@ class DeployConfig:
     view_port: int | None = None
     """Serve a live browser view (pyramid, gaze, arm joints) on this port (127.0.0.1)."""
     log: Path | None = None
+    """CSV of the gaze and arm joints per step; written however the run ends (error, Ctrl-C),
+    up to the last step completed."""
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "rate_hz", "servo_hz"):
+            if not getattr(self, name) > 0:
+                raise ValueError(
+                    f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}"
+                )
+        if not 0 < self.fake_camera_scale <= 1:
+            raise ValueError(f"--fake-camera-scale must be in (0, 1], got {self.fake_camera_scale}")
 
 
 @dataclass
@@ -114,32 +127,31 @@ class DeployLog:
 
 @contextlib.contextmanager
 def eye_hardware(cfg: DeployConfig, camera_model) -> Iterator[tuple[Gimbal, object]]:
-    """The gimbal and camera for the backend; everything is stopped and closed on exit."""
-    sim = None
-    if cfg.backend == "fake":
-        gc.collect()
-        gc.freeze()  # keep garbage collections short next to the motor replies
-        channel = f"eyerl-deploy-{uuid.uuid4().hex[:8]}"
-        sim = SimulatedMotors.on_can(channel, {1: SimMotorConfig(), 2: SimMotorConfig()})
-        gimbal = Gimbal.from_can(channel, config=GimbalConfig(watchdog_timeout=2.0))
-        camera = FakeCamera(
-            load_panorama(cfg.panorama, size=(1024, 512)), camera_model, gimbal.read_angles,
-            render_scale=cfg.fake_camera_scale,
-        )  # fmt: skip
-    elif cfg.backend == "can":
-        gimbal = Gimbal.from_can(cfg.can_channel, interface=cfg.can_interface)
-        camera = CameraStream(int(cfg.camera) if cfg.camera.isdigit() else cfg.camera)
-    else:
-        gimbal = Gimbal.from_serial(cfg.serial_port)
-        camera = CameraStream(int(cfg.camera) if cfg.camera.isdigit() else cfg.camera)
-    try:
+    """The gimbal and camera for the backend; on exit every one of them is closed (the
+    gimbal's close stops both motors, also in its fault state), whatever the others raise."""
+    with contextlib.ExitStack() as stack:
+        if cfg.backend == "fake":
+            gc.collect()
+            gc.freeze()  # keep garbage collections short next to the motor replies
+            channel = f"eyerl-deploy-{uuid.uuid4().hex[:8]}"
+            sim = SimulatedMotors.on_can(channel, {1: SimMotorConfig(), 2: SimMotorConfig()})
+            stack.callback(sim.close)
+            gimbal = stack.enter_context(
+                Gimbal.from_can(channel, config=GimbalConfig(watchdog_timeout=2.0))
+            )
+            camera: Any = FakeCamera(
+                load_panorama(cfg.panorama, size=(1024, 512)), camera_model, gimbal.read_angles,
+                render_scale=cfg.fake_camera_scale,
+            )  # fmt: skip
+        else:
+            if cfg.backend == "can":
+                gimbal = Gimbal.from_can(cfg.can_channel, interface=cfg.can_interface)
+            else:
+                gimbal = Gimbal.from_serial(cfg.serial_port)
+            stack.enter_context(gimbal)
+            camera = CameraStream(int(cfg.camera) if cfg.camera.isdigit() else cfg.camera)
+        stack.callback(camera.close)
         yield gimbal, camera
-    finally:
-        gimbal.stop()
-        gimbal.close()
-        camera.close()
-        if sim is not None:
-            sim.close()
 
 
 @contextlib.contextmanager
@@ -213,6 +225,8 @@ def main(cfg: DeployConfig, hook: StepHook | None = None) -> DeployLog:
     spec = load_hand_spec(hand_path) if hand_path is not None else None
     log = DeployLog()
     with contextlib.ExitStack() as stack:
+        if cfg.log is not None:  # runs last, after every motor has stopped, however we leave
+            stack.callback(write_log, cfg.log, log)
         if hook is None and cfg.view_port is not None:
             view = stack.enter_context(LiveView(cfg.view_port))
             print(f"live view at http://127.0.0.1:{view.port}")
@@ -257,15 +271,12 @@ def main(cfg: DeployConfig, hook: StepHook | None = None) -> DeployLog:
         except KeyboardInterrupt:
             print("interrupted: stopping the eye and the arm", file=sys.stderr)
         log.chunks_sent = driver.chunks_sent if driver is not None else 0
-    if cfg.log is not None:
-        write_log(cfg.log, log)
     return log
 
 
 def write_log(path: Path, log: DeployLog) -> None:
     """One CSV row per step: gaze angles and the arm's joints (empty without an arm)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["step", "azimuth_rad", "elevation_rad", *(f"q{j}_rad" for j in range(6))])
         for i, ((a, e), q) in enumerate(zip(log.gazes, log.joints, strict=True)):
@@ -273,4 +284,4 @@ def write_log(path: Path, log: DeployLog) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(DeployConfig))
+    run_cli(lambda: main(tyro.cli(DeployConfig)))

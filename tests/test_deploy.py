@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -68,13 +69,13 @@ def test_driver_decodes_around_the_measured_joints_and_clamps_to_the_workspace(s
     driver = HandDriver(servo, HandSpec(codec, PERIOD), config=HandDriverConfig(0.05))
     state = np.concatenate([servo.joints(), [0.0]])
     inside = torch.zeros(5, 7)  # the centre of the demonstrated offsets
-    sent = driver.act(_obs(inside), observed_at=0.0)
+    sent = driver.act(_obs(inside), observed_at=time.monotonic())
     assert sent is not None
     expected = codec.decode(inside.double(), torch.as_tensor(state)).numpy()
     expected[:, :6] = np.clip(expected[:, :6], driver.lower, driver.upper)
     np.testing.assert_allclose(sent, expected, atol=1e-12)
     # A chunk asking for far more than the demos did is held at their range + the margin.
-    far = driver.act(_obs(torch.full((5, 7), 50.0)), observed_at=0.0)
+    far = driver.act(_obs(torch.full((5, 7), 50.0)), observed_at=time.monotonic())
     assert far is not None
     upper = np.asarray(codec.stats.absolute.max[:6]) + 0.05
     np.testing.assert_allclose(far[:, :6], np.broadcast_to(upper, (5, 6)))
@@ -106,8 +107,8 @@ def test_gripper_follows_the_chunks_past_the_deadband(servo):
         driver = HandDriver(servo, HandSpec(codec, PERIOD), gripper, HandDriverConfig(0.1, 0.2))
         closed = torch.zeros(5, 7)
         closed[:, 6] = 1.0  # normalised max: fully closed
-        driver.act(_obs(closed), observed_at=0.0)
+        driver.act(_obs(closed), observed_at=time.monotonic())
         moves = [line for line in server.lines if line.startswith("SET") and "POS" in line]
         assert moves and "POS 255" in moves[-1]
-        driver.act(_obs(closed), observed_at=0.0)  # the same command is not sent again
+        driver.act(_obs(closed), observed_at=time.monotonic())  # the same command is not sent again
         assert len([line for line in server.lines if "POS" in line and "SET" in line]) == len(moves)
