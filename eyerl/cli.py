@@ -25,10 +25,11 @@ import tyro
 
 from eyerl.data.demos import DemoDataset, check_dataset
 from eyerl.data.importers import ImportConfig, import_eyerobot, import_raw
-from eyerl.data.panoramas import PanoramaError, load_panorama
+from eyerl.data.panoramas import load_panorama
 from eyerl.data.stats import Parameterization
 from eyerl.data.sync import WiggleSync
 from eyerl.data.synth import SynthConfig, write_synth_dataset
+from eyerl.errors import HANDLED, debug_requested, report
 from eyerl.io import write_image
 from eyerl.render import (
     PYRAMID_PRESETS,
@@ -66,6 +67,17 @@ class RenderCommand:
     """Write a contact sheet of the foveal pyramid (rows: gazes, columns: levels)."""
     preset: Literal["paper", "release", "no-fovea"] = "paper"
     """Foveal pyramid preset for --pyramid."""
+
+    def __post_init__(self) -> None:
+        bad = [e for e in self.elevation_deg if not -90.0 <= e <= 90.0]
+        if bad:
+            raise ValueError(f"--elevation: {bad[0]} deg is outside -90..90 (straight down..up)")
+        if not all(math.isfinite(a) for a in self.azimuth_deg):
+            raise ValueError(f"--azimuth: must be finite, got {self.azimuth_deg}")
+        if not 0.0 < self.fov_deg < 180.0:
+            raise ValueError(f"--fov: {self.fov_deg} deg is outside (0, 180)")
+        if self.size < 1:
+            raise ValueError(f"--size: must be at least 1, got {self.size}")
 
     def run(self) -> Path:
         az = [math.radians(a) for a in self.azimuth_deg]
@@ -294,12 +306,13 @@ Command = Union[  # noqa: UP007
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``eyerl`` command."""
-    cmd = tyro.cli(Command, args=argv, prog="eyerl")
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = debug_requested(args)  # --debug / EYERL_DEBUG=1: tracebacks of expected errors
+    cmd = tyro.cli(Command, args=args, prog="eyerl")
     try:
         out = cmd.run()
-    except (PanoramaError, ValueError) as err:  # DatasetError is a ValueError
-        print(f"eyerl: error: {err}", file=sys.stderr)
-        return 2
+    except HANDLED as err:  # PanoramaError and DatasetError are ValueErrors
+        return report(err, debug=debug)
     if isinstance(out, int):
         return out
     print(f"wrote {out}")

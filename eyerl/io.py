@@ -1,4 +1,5 @@
-"""Atomic file output: write to a temporary file beside the target, then rename over it."""
+"""Atomic file output (write to a temporary file beside the target, then rename over it), the
+permissions of normal files for what it writes, and the user's cache directory."""
 
 from __future__ import annotations
 
@@ -12,6 +13,39 @@ import cv2
 import numpy as np
 
 
+def current_umask() -> int:
+    """The process' umask (read from /proc where it can be, so no thread sees it changed)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def apply_umask(path: str | Path) -> None:
+    """Give ``path`` the mode a normal ``open()`` / ``mkdir()`` would have: 0o666 (files) or
+    0o777 (folders) less the umask. ``tempfile.mkstemp`` / ``mkdtemp`` create owner-only
+    0o600 / 0o700 files, which outputs renamed into place must not keep."""
+    path = Path(path)
+    base = 0o777 if path.is_dir() else 0o666
+    os.chmod(path, base & ~current_umask())
+
+
+def cache_dir(*parts: str) -> Path:
+    """The user's eyerl cache folder (``EYERL_CACHE``, else ``$XDG_CACHE_HOME/eyerl``, else
+    ``~/.cache/eyerl``), joined with ``parts``; not created. Inputs (datasets, panoramas)
+    are never written to: derived data goes here or into the run directory."""
+    root = os.environ.get("EYERL_CACHE")
+    if not root:
+        xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        root = str(Path(xdg) / "eyerl")
+    return Path(root).expanduser().joinpath(*parts)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     """A temporary path beside ``path``: renamed over it when the block succeeds, removed if it
@@ -22,6 +56,8 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        if Path(tmp).exists():
+            apply_umask(tmp)
         os.replace(tmp, path)
     finally:
         Path(tmp).unlink(missing_ok=True)

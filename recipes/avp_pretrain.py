@@ -18,6 +18,7 @@ import dataclasses
 from scene_search import PRESETS as SEARCH_PRESETS
 from scene_search import SearchConfig, main
 
+from eyerl.errors import run_cli
 from eyerl.train.cli import preset_cli
 
 PRESETS: dict[str, SearchConfig] = {
@@ -28,4 +29,4 @@ PRESETS: dict[str, SearchConfig] = {
 PRESETS["release"] = dataclasses.replace(PRESETS["release"], reward="angle", episode_steps=100)
 
 if __name__ == "__main__":
-    main(preset_cli(PRESETS, default="cpu-demo"))
+    run_cli(lambda: main(preset_cli(PRESETS, default="cpu-demo")))

@@ -40,7 +40,9 @@ from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
 from eyerl.data import SynthConfig, assets_dir, write_synth_dataset
+from eyerl.data.demos import read_meta
 from eyerl.envs import ACTION_SETS
+from eyerl.errors import run_cli
 from eyerl.eval.video import write_bcrl_rollout
 from eyerl.models import PRESETS as MODELS
 from eyerl.models import make_eye_operator, make_hand_module
@@ -55,7 +57,7 @@ from eyerl.train.bcrl import (
     make_bcrl_env,
     target_visibility,
 )
-from eyerl.train.checkpoint import Progress, latest, rotation
+from eyerl.train.checkpoint import Progress, latest, resume_checkpoint, rotation, save_checkpoint
 from eyerl.train.cli import preset_cli
 from eyerl.train.distributed import (
     DistContext,
@@ -65,6 +67,14 @@ from eyerl.train.distributed import (
     shutdown_distributed,
 )
 from eyerl.train.loading import HandSpec, load_fort, save_hand_spec
+from eyerl.train.preflight import (
+    check_device,
+    check_inputs,
+    check_positive,
+    check_weights,
+    with_backbone_weights,
+)
+from eyerl.train.rundir import owns_run_dir, write_run_config
 
 Model = Literal["tiny", "cpu-bcrl", "cpu-bcrl-no-fovea", "cpu-demo", "paper", "release", "no-fovea"]
 Baseline = Literal["fixed_gaze", "random_eye_bc", "exo", "no_fovea", "oracle"]
@@ -129,7 +139,11 @@ class BCRLConfig:
     """Baselines trained after the policy, each into RUN_DIR/<name>."""
     checkpoint_every: int = 5
     resume: bool = False
-    """Continue from the run directory's latest checkpoint."""
+    """Continue from the run directory's latest intact checkpoint."""
+    overwrite: bool = False
+    """Replace the run already in --out (without it, and without --resume, it is refused)."""
+    backbone_weights: Path | None = None
+    """Local checkpoint of a pretrained backbone (paper/release: DINO); default: its env var."""
     seed: int = 0
     """cpu-demo's outcome hangs on it (and on any change to the run): with seed 0 the hand
     learns to read the target early and the eye learns to keep it in view (held-out 0.76);
@@ -189,8 +203,7 @@ def prepare_data(cfg: BCRLConfig, is_main: bool) -> Path:
 def build_fort(cfg: BCRLConfig):
     """The model (same initial weights on every rank), optionally from an AVP checkpoint."""
     torch.manual_seed(cfg.seed)
-    n_actions = ACTION_SETS[cfg.action_set].n
-    fort = dataclasses.replace(MODELS[cfg.model], n_actions=n_actions).setup()
+    fort = model_config(cfg).setup()
     if cfg.init is not None:
         avp, run = load_fort(cfg.init)
         if (run.get("model"), run.get("action_set")) != (cfg.model, cfg.action_set):
@@ -202,6 +215,27 @@ def build_fort(cfg: BCRLConfig):
     return fort.to(cfg.device).train()
 
 
+def model_config(cfg: BCRLConfig):
+    model = dataclasses.replace(MODELS[cfg.model], n_actions=ACTION_SETS[cfg.action_set].n)
+    return with_backbone_weights(model, cfg.backbone_weights)
+
+
+def check_config(cfg: BCRLConfig) -> None:
+    """Everything checked before the first write, the baselines' settings included."""
+    check_positive(cfg, "iterations", "batch_size", "checkpoint_every")
+    check_positive(cfg.playback, "episode_steps")
+    check_device(cfg.device)
+    check_inputs([cfg.background], "--background")
+    if cfg.init is not None:
+        check_inputs([cfg.init], "--init")
+    if cfg.data is not None:
+        read_meta(cfg.data)  # DatasetError (a ValueError) names the file
+    for name in cfg.baselines:
+        check_weights(model_config(baseline_config(cfg, name, cfg.data or cfg.out / "data")))
+    check_weights(model_config(cfg))
+
+
+@owns_run_dir(check_config)
 def main(cfg: BCRLConfig) -> Path:
     """Train ``cfg``'s run, then its baselines; returns the run's latest checkpoint."""
     if cfg.threads > 0:
@@ -264,16 +298,9 @@ def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
 
 def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
     cfg.out.mkdir(parents=True, exist_ok=True)
-    if ctx.is_main:
-        (cfg.out / "config.json").write_text(
-            json.dumps({"recipe": "bcrl", **_jsonable(cfg)}, indent=2)
-        )
     data = prepare_data(cfg, ctx.is_main)
     ctx.barrier()
     parts = build(cfg, ctx, data)
-    if ctx.is_main:  # what the hand's chunks mean, for deployment without the dataset
-        demos = parts.env.base_env.demos
-        save_hand_spec(cfg.out, HandSpec(demos.codec, 1.0 / demos.dataset.meta.fps))
     fort, collector, frames, iters = parts.fort, parts.collector, parts.frames, cfg.iterations
     eye_learner, hand_learner = parts.eye_learner, parts.hand_learner
 
@@ -286,7 +313,11 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
     )  # fmt: skip
     rotate = rotation(cfg.out)
     if cfg.resume and rotate.latest() is not None:  # a baseline may not have started yet
-        ckpt.load(latest(cfg.out))
+        ckpt.load(resume_checkpoint(cfg.out))
+    if ctx.is_main:  # only after the load: a failed --resume leaves the run as it was
+        write_run_config(cfg.out, {"recipe": "bcrl", **_jsonable(cfg)})
+        demos = parts.env.base_env.demos  # what the hand's chunks mean, for deployment
+        save_hand_spec(cfg.out, HandSpec(demos.codec, 1.0 / demos.dataset.meta.fps))
     logger = CSVLogger(exp_name="bcrl", log_dir=str(cfg.out / "log")) if ctx.is_main else None
 
     # The loop: collect, update the eye (PPO on the hand reward), update the hand (BC), log.
@@ -312,7 +343,7 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
             for key, value in metrics.items():
                 logger.log_scalar(key, value, step=it)
             if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == iters:
-                rotate.save(ckpt, step=it + 1)
+                save_checkpoint(rotate, ckpt, it + 1)
         bar.set_postfix(
             reward=f"{metrics['hand_reward']:.3f}", in_view=f"{metrics['target_in_view']:.2f}",
             bc=f"{metrics['bc_loss']:.3f}", fps=f"{metrics['frames_per_s']:.0f}",
@@ -365,4 +396,4 @@ def _jsonable(cfg) -> dict:
 
 
 if __name__ == "__main__":
-    main(preset_cli(PRESETS, default="cpu-demo"))
+    run_cli(lambda: main(preset_cli(PRESETS, default="cpu-demo")))

@@ -136,9 +136,10 @@ def eye_hardware(cfg: DeployConfig, camera_model) -> Iterator[tuple[Gimbal, obje
             channel = f"eyerl-deploy-{uuid.uuid4().hex[:8]}"
             sim = SimulatedMotors.on_can(channel, {1: SimMotorConfig(), 2: SimMotorConfig()})
             stack.callback(sim.close)
-            gimbal = stack.enter_context(
-                Gimbal.from_can(channel, config=GimbalConfig(watchdog_timeout=2.0))
-            )
+            # The simulated motors share this process (and its CPU) with the model: a slow
+            # step must not read as a lost reply.
+            fake = GimbalConfig(watchdog_timeout=2.0, reply_timeout=0.2)
+            gimbal = stack.enter_context(Gimbal.from_can(channel, config=fake))
             camera: Any = FakeCamera(
                 load_panorama(cfg.panorama, size=(1024, 512)), camera_model, gimbal.read_angles,
                 render_scale=cfg.fake_camera_scale,

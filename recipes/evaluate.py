@@ -40,6 +40,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from eyerl.data import assets_dir, list_panoramas, load_panorama
 from eyerl.envs import make_search_env
+from eyerl.errors import run_cli
 from eyerl.eval import (
     ObjectSearchProtocol,
     SceneSearchProtocol,
@@ -58,6 +59,8 @@ from eyerl.eval.video import write_search_rollout
 from eyerl.models import make_eye_operator
 from eyerl.train.checkpoint import latest
 from eyerl.train.loading import load_fort
+from eyerl.train.preflight import check_positive
+from eyerl.train.rundir import claim_run_dir
 
 HELD_OUT = ("earth_blue_marble_1024x512.jpg", "world_map_800x400.png")
 
@@ -82,6 +85,9 @@ class SceneSearchEval:
     panorama_width: int = 1024
     video: Path | None = None
     """Also write an MP4 of the policy searching a random view of the first panorama here."""
+
+    def __post_init__(self) -> None:
+        check_positive(self, "seeds", "panorama_width")
 
 
 def scene_search(cfg: SceneSearchEval) -> dict:
@@ -169,6 +175,9 @@ class ObjectSearchEval:
     """Searches per panorama and seed (one env each)."""
     panorama_width: int = 1024
 
+    def __post_init__(self) -> None:
+        check_positive(self, "seeds", "budget", "trials", "panorama_width")
+
 
 def object_search(cfg: ObjectSearchEval) -> dict:
     fort, run = load_fort(cfg.checkpoint)
@@ -232,9 +241,10 @@ def main(argv: list[str] | None = None) -> int:
         {"scene-search": SceneSearchEval, "object-search": ObjectSearchEval, "bcrl": bcrl.BCRLEval},
         args=argv,
     )
-    if isinstance(cmd, bcrl.BCRLEval):
-        return bcrl.main(cmd)
-    table = scene_search(cmd) if isinstance(cmd, SceneSearchEval) else object_search(cmd)
+    with claim_run_dir(cmd.out, resume=True):  # an existing --out is reused, never shared
+        if isinstance(cmd, bcrl.BCRLEval):
+            return bcrl.main(cmd)
+        table = scene_search(cmd) if isinstance(cmd, SceneSearchEval) else object_search(cmd)
     from eyerl.eval import markdown_table
 
     print(markdown_table(table))
@@ -243,4 +253,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

@@ -31,14 +31,23 @@ from tqdm import tqdm
 
 from eyerl.data import assets_dir
 from eyerl.envs import make_search_env
+from eyerl.errors import run_cli
 from eyerl.eval.video import write_search_rollout
 from eyerl.models import PRESETS as MODELS
 from eyerl.models import make_eye_operator
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
-from eyerl.train.checkpoint import Progress, latest, rotation
+from eyerl.train.checkpoint import Progress, latest, resume_checkpoint, rotation, save_checkpoint
 from eyerl.train.cli import preset_cli
 from eyerl.train.features import PyramidFeatures
 from eyerl.train.logging import LoggerKind, make_logger
+from eyerl.train.preflight import (
+    check_device,
+    check_inputs,
+    check_positive,
+    check_weights,
+    with_backbone_weights,
+)
+from eyerl.train.rundir import owns_run_dir, write_run_config
 
 TRAIN = (
     "jordan_pond_4096x2048.jpg",
@@ -78,7 +87,11 @@ class SearchConfig:
     )
     checkpoint_every: int = 5
     resume: bool = False
-    """Continue from the run directory's latest checkpoint."""
+    """Continue from the run directory's latest intact checkpoint."""
+    overwrite: bool = False
+    """Replace the run already in --out (without it, and without --resume, it is refused)."""
+    backbone_weights: Path | None = None
+    """Local checkpoint of a pretrained backbone (paper/release: DINO); default: its env var."""
     seed: int = 0
     device: str = "cpu"
     threads: int = 0
@@ -120,17 +133,27 @@ def make_env(cfg: SearchConfig, fort):
     return env
 
 
+def check_config(cfg: SearchConfig) -> None:
+    """Everything checked before the first write (the run directory is untouched on failure)."""
+    check_positive(cfg, "iterations", "batch_size", "episode_steps", "checkpoint_every")
+    check_inputs(cfg.panoramas, "--panoramas")
+    check_device(cfg.device)
+    check_weights(model_config(cfg))
+
+
+def model_config(cfg: SearchConfig):
+    model = dataclasses.replace(MODELS[cfg.model], n_actions=_n_actions(cfg))
+    return with_backbone_weights(model, cfg.backbone_weights)
+
+
+@owns_run_dir(check_config)
 def main(cfg: SearchConfig) -> Path:
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    (cfg.out / "config.json").write_text(
-        json.dumps({"recipe": "scene_search", **_jsonable(cfg)}, indent=2)
-    )
 
     # The model, the env (sharing the model's frozen backbone for its feature cache), the learner.
-    fort = dataclasses.replace(MODELS[cfg.model], n_actions=_n_actions(cfg)).setup().to(cfg.device)
+    fort = model_config(cfg).setup().to(cfg.device)
     env = make_env(cfg, fort)
     eye = make_eye_operator(fort, precomputed_features=True)  # the env's feature cache feeds it
     actor = eye.get_policy_operator()
@@ -151,7 +174,8 @@ def main(cfg: SearchConfig) -> Path:
     )
     rotate = rotation(cfg.out)
     if cfg.resume:
-        ckpt.load(latest(cfg.out))
+        ckpt.load(resume_checkpoint(cfg.out))
+    write_run_config(cfg.out, {"recipe": "scene_search", **_jsonable(cfg)})  # after the load
     logger = make_logger(cfg.logger, cfg.out / "log", exp_name=cfg.task)
 
     # The loop: collect whole episodes, update the eye, log, checkpoint.
@@ -171,7 +195,7 @@ def main(cfg: SearchConfig) -> Path:
             logger.log_scalar(key, value, step=it)
         progress["iteration"] = it + 1
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations:
-            rotate.save(ckpt, step=it + 1)
+            save_checkpoint(rotate, ckpt, it + 1)
         bar.set_postfix(reward=f"{metrics['reward']:.3f}", fps=f"{metrics['frames_per_s']:.0f}")
         bar.update()
     bar.close()
@@ -192,4 +216,4 @@ def _jsonable(cfg) -> dict:
 
 
 if __name__ == "__main__":
-    main(preset_cli(PRESETS, default="cpu-demo"))
+    run_cli(lambda: main(preset_cli(PRESETS, default="cpu-demo")))

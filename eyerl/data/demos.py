@@ -26,7 +26,7 @@ import json
 import math
 import zipfile
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
 import numpy as np
@@ -227,6 +227,13 @@ class DatasetMeta:
                     f"{path}: episode {i} needs name, video, table, frames, width, height"
                 ) from None
         need(len({e.name for e in eps}) == len(eps), "episode names must be unique")
+        for e in eps:
+            for field_name, rel in (("video", e.video), ("table", e.table)):
+                need(
+                    _confined(rel),
+                    f"episode {e.name!r}: {field_name} path {rel!r} must be relative and stay "
+                    "inside the dataset folder (no absolute path, no '..')",
+                )
         try:
             stats = DemoStats.from_json(obj.get("stats"), "stats")
         except ValueError as err:
@@ -235,6 +242,27 @@ class DatasetMeta:
             float(fps), tuple(names), tuple(tuple(float(x) for x in r) for r in T), k, param,
             bool(obj.get("has_targets", False)), tuple(eps), stats, str(obj.get("description", "")),
         )  # fmt: skip
+
+
+def _confined(relative: str) -> bool:
+    """True for a relative POSIX path that cannot leave the folder it is read from."""
+    path = PurePosixPath(relative)
+    return (
+        bool(relative)
+        and "\\" not in relative
+        and not path.is_absolute()
+        and not PureWindowsPath(relative).drive
+        and ".." not in path.parts
+    )
+
+
+def is_dataset_folder(root: Path) -> bool:
+    """True when ``root`` holds an eyerl dataset's metadata (the ``format`` marker)."""
+    try:
+        obj = json.loads((root / METADATA_FILE).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(obj, dict) and obj.get("format") == FORMAT
 
 
 def read_meta(root: Path) -> DatasetMeta:

@@ -29,9 +29,11 @@ from eyerl.data.demos import (
     EpisodeMeta,
     EpisodeTable,
     check_dataset,
+    is_dataset_folder,
 )
 from eyerl.data.stats import DemoStats, Parameterization
 from eyerl.data.video import DatasetError, VideoInfo, VideoWriter, count_frames, probe_video
+from eyerl.io import apply_umask
 
 IDENTITY = tuple(tuple(float(i == j) for j in range(4)) for i in range(4))
 
@@ -65,6 +67,12 @@ class DatasetWriter:
         self.out = Path(out)
         if self.out.exists() and not overwrite:
             raise DatasetError(f"{self.out}: already exists (pass overwrite to replace it)")
+        if self.out.exists() and not is_dataset_folder(self.out):
+            # Only a dataset is ever replaced: --overwrite on the wrong folder deletes nothing.
+            raise DatasetError(
+                f"{self.out}: exists and is not an eyerl dataset (no {METADATA_FILE}); "
+                "overwrite only replaces a dataset, pick another output folder"
+            )
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self.fps = float(fps)
         self.T_eye_urbase = tuple(tuple(float(x) for x in r) for r in np.asarray(T_eye_urbase))
@@ -162,6 +170,7 @@ class DatasetWriter:
             raise DatasetError(
                 f"{self.out}: the written dataset is invalid:\n  " + "\n  ".join(problems)
             )
+        apply_umask(self.tmp)  # mkdtemp made it owner-only; a dataset is a normal folder
         old = None
         if self.out.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.old-", dir=self.out.parent))

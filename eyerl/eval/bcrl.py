@@ -56,6 +56,7 @@ from eyerl.train.bcrl import (
 )
 from eyerl.train.checkpoint import latest
 from eyerl.train.loading import load_fort, run_dir_of
+from eyerl.train.preflight import check_positive
 
 #: Baseline run directories (inside the policy's run directory) and their eyes.
 BASELINE_DIRS = ("fixed_gaze", "exo", "no_fovea", "random_eye_bc", "oracle")
@@ -81,6 +82,9 @@ class BCRLEval:
     """Torch CPU threads (0: torch's default); one avoids oversubscription on shared CPUs."""
     video: Path | None = None
     """Also write an MP4 of the policy on one held-out episode here (FILE.mp4)."""
+
+    def __post_init__(self) -> None:
+        check_positive(self, "episodes", "batch_size", "settle_steps")
 
 
 @dataclass

@@ -94,9 +94,10 @@ def resolve_checkpoint(name: str, weights: str | Path | None) -> Path:
     spec = BACKBONES[name]
     given = weights if weights is not None else os.environ.get(spec.env_var or "")
     how = (
-        f"Get {spec.checkpoint} ({spec.source}) and pass weights=PATH or set "
-        f"{spec.env_var}=PATH (the file, or a folder holding it such as torch.hub's cache; "
-        "Hugging Face folders are not read). eyerl never downloads weights."
+        f"Get {spec.checkpoint} ({spec.source}) and pass --backbone-weights PATH to a recipe "
+        f"(BackboneConfig(weights=PATH) in Python) or set {spec.env_var}=PATH (the file, or a "
+        "folder holding it such as torch.hub's cache; Hugging Face folders are not read). "
+        "eyerl never downloads weights."
     )
     if not given:
         raise BackboneWeightsError(f"backbone {name!r}: no local checkpoint given. {how}")
