@@ -20,6 +20,28 @@ class PanoramaError(ValueError):
     """A panorama file that cannot be used; the message names the file and the problem."""
 
 
+MIN_HEIGHT = 32  # px; a smaller equirect image (the smallest 2:1 one is 64x32) has no content
+
+# The bytes a complete file of each type ends with: libjpeg only warns on a cut-short JPEG and
+# fills the rest with grey (libpng refuses a cut-short PNG itself). Padding after the end
+# marker is tolerated.
+_END_MARKERS = {".jpg": ("JPEG", b"\xff\xd9"), ".jpeg": ("JPEG", b"\xff\xd9")}
+
+
+def check_complete(path: Path) -> None:
+    """Raise :class:`PanoramaError` when a JPEG file is cut short (no end-of-image marker)."""
+    kind, marker = _END_MARKERS.get(path.suffix.lower(), ("", b""))
+    if not marker:
+        return
+    with path.open("rb") as f:
+        f.seek(max(0, path.stat().st_size - 4096))
+        tail = f.read()
+    if marker not in tail.rstrip(b"\x00\r\n\t "):
+        raise PanoramaError(
+            f"{path}: truncated or incomplete {kind} file (no end-of-image marker); copy it again"
+        )
+
+
 def tone_map(hdr: np.ndarray, *, key: float = 0.18, gamma: float = 2.2) -> np.ndarray:
     """Linear HDR radiance (H, W, 3) float -> uint8, by exposure to a mid-grey key and Reinhard.
 
@@ -56,6 +78,7 @@ def load_panorama(path: str | Path, *, size: tuple[int, int] | None = None) -> T
     img = cv2.imread(str(path), flags)
     if img is None:
         raise PanoramaError(f"{path}: cannot be decoded as an image (corrupt or not an image file)")
+    check_complete(path)
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     elif img.shape[2] == 4:
@@ -68,6 +91,10 @@ def load_panorama(path: str | Path, *, size: tuple[int, int] | None = None) -> T
     if w != 2 * h:
         raise PanoramaError(
             f"{path}: an equirect panorama is 2:1 (width = 2 x height), this one is {w}x{h}"
+        )
+    if h < MIN_HEIGHT:
+        raise PanoramaError(
+            f"{path}: {w}x{h} is too small for a panorama (at least {2 * MIN_HEIGHT}x{MIN_HEIGHT})"
         )
     if size is not None:
         sw, sh = size

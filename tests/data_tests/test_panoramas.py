@@ -79,3 +79,36 @@ def test_list_panoramas(tmp_path, panoramas_dir):
         list_panoramas(tmp_path)
     with pytest.raises(PanoramaError, match="not a folder"):
         list_panoramas(tmp_path / "missing")
+
+
+def test_truncated_jpeg_is_an_error_naming_the_file(tmp_path, panoramas_dir):
+    """libjpeg fills a cut-short JPEG with grey and only warns; eyerl refuses it."""
+    whole = (panoramas_dir / "earth_blue_marble_1024x512.jpg").read_bytes()
+    cut = tmp_path / "cut.jpg"
+    cut.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(PanoramaError, match=r"cut\.jpg: truncated or incomplete JPEG"):
+        load_panorama(cut)
+    padded = tmp_path / "padded.jpg"  # zero padding after the end marker is fine
+    padded.write_bytes(whole + b"\x00" * 16)
+    assert load_panorama(padded).shape == (3, 512, 1024)
+
+
+def test_truncated_png_is_an_error(tmp_path):
+    ok, png = cv2.imencode(".png", np.zeros((64, 128, 3), np.uint8))
+    assert ok
+    cut = tmp_path / "cut.png"
+    for end in (-12, -40):  # without its IEND chunk, or cut into the image data
+        cut.write_bytes(png.tobytes()[:end])
+        with pytest.raises(PanoramaError, match=r"cut\.png: cannot be decoded"):
+            load_panorama(cut)
+
+
+@pytest.mark.parametrize(("width", "height"), [(4, 2), (62, 31)])
+def test_tiny_panorama_is_refused(tmp_path, width, height):
+    tiny = tmp_path / "tiny.png"
+    cv2.imwrite(str(tiny), np.zeros((height, width, 3), np.uint8))
+    with pytest.raises(PanoramaError, match=rf"tiny\.png: {width}x{height} is too small"):
+        load_panorama(tiny)
+    smallest = tmp_path / "smallest.png"
+    cv2.imwrite(str(smallest), np.zeros((32, 64, 3), np.uint8))
+    assert load_panorama(smallest).shape == (3, 32, 64)
