@@ -51,7 +51,7 @@ class DemoModeConfig:
         frames: where frames come from: "memory" (decoded up front; small data), "cache" (the
             memory-mapped atlas cache, built on first use) or "stream" (decode on the fly).
         frame_width: working width of the frames (height = width / 2); None: the videos' own.
-        cache_dir: where the frame cache lives; None: ``<dataset>/.eyerl_cache``.
+        cache_dir: where the frame cache lives; None: the user cache dir (``EYERL_CACHE``).
     """
 
     speedup: float = 2.0

@@ -1,7 +1,8 @@
-"""Shared fixtures: the real panoramas that ship with eyerl."""
+"""Shared fixtures: the real panoramas that ship with eyerl; a private eyerl cache dir."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -10,6 +11,13 @@ import torch
 from eyerl.data import assets_dir, load_panorama
 
 TEST_DATA = Path(__file__).resolve().parent / "data"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory) -> None:
+    """Caches (frame caches, ...) go to a session folder, not the user's ~/.cache/eyerl."""
+    if "EYERL_CACHE" not in os.environ:
+        os.environ["EYERL_CACHE"] = str(tmp_path_factory.mktemp("eyerl-cache"))
 
 
 @pytest.fixture(scope="session")

@@ -29,6 +29,7 @@ from eyerl.data.demos import METADATA_FILE, DemoDataset
 from eyerl.data.frames import AtlasFrames, FrameSource, StreamingFrames, frame_atlas
 from eyerl.data.video import DatasetError, iter_frames
 from eyerl.io import atomic_path, write_bytes
+from eyerl.io import cache_dir as user_cache_dir
 from eyerl.render.texture import AtlasLayout
 
 CACHE_FORMAT = "eyerl.frame-cache"
@@ -43,6 +44,15 @@ def fingerprint(dataset: DemoDataset) -> str:
         st = dataset.video_path(i).stat()
         h.update(f"{i}:{st.st_size}:{st.st_mtime_ns};".encode())
     return h.hexdigest()
+
+
+def default_cache_dir(dataset: DemoDataset) -> Path:
+    """Where a dataset's frame cache goes by default: under the user cache dir
+    (:func:`eyerl.io.cache_dir`: ``EYERL_CACHE`` or ``~/.cache/eyerl``), one folder per dataset
+    location. Never inside the dataset: datasets are inputs, and are not written to."""
+    root = dataset.root.resolve()
+    key = hashlib.sha256(str(root).encode()).hexdigest()[:12]
+    return user_cache_dir("frames", f"{root.name}-{key}")
 
 
 def _paths(cache_dir: Path, size: tuple[int, int]) -> tuple[Path, Path]:
@@ -134,9 +144,9 @@ def open_frame_cache(
     rebuild: bool = False,
 ) -> AtlasFrames:
     """The memory-mapped atlases of ``dataset`` at ``size`` (default: the videos' own), built
-    first when missing or stale. ``cache_dir`` defaults to ``<dataset>/.eyerl_cache``."""
+    first when missing or stale. ``cache_dir`` defaults to :func:`default_cache_dir`."""
     w, h = _check_size(size or dataset.size)
-    folder = Path(cache_dir) if cache_dir is not None else dataset.root / ".eyerl_cache"
+    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir(dataset)
     if rebuild or not _cache_is_current(dataset, (w, h), folder):
         build_frame_cache(dataset, (w, h), folder, workers=workers)
     data_path, _ = _paths(folder, (w, h))

@@ -80,3 +80,15 @@ def test_outputs_get_the_permissions_of_normal_files(tmp_path, background):
     assert stat.S_IMODE(out.stat().st_mode) == 0o755
     assert stat.S_IMODE((out / METADATA_FILE).stat().st_mode) == 0o644
     assert stat.S_IMODE(strict.stat().st_mode) == 0o640  # the umask is respected, not widened
+
+
+def test_user_cache_dir_follows_eyerl_cache_then_xdg(tmp_path, monkeypatch):
+    from eyerl.io import cache_dir
+
+    monkeypatch.setenv("EYERL_CACHE", str(tmp_path / "mine"))
+    assert cache_dir("frames") == tmp_path / "mine" / "frames"
+    monkeypatch.delenv("EYERL_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "eyerl"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert cache_dir() == Path.home() / ".cache" / "eyerl"

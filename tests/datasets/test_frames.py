@@ -116,3 +116,17 @@ def test_in_memory_source_checks_its_input():
     frames = AtlasFrames.from_videos([torch.zeros(2, 3, 16, 32, dtype=torch.uint8)])
     textures, index = frames.textures(torch.tensor([0, 0]), torch.tensor([1, 0]))
     assert index.tolist() == [1, 0] and len(textures) == 2
+
+
+def test_frame_cache_never_writes_into_the_dataset(synth_dataset, tmp_path, monkeypatch):
+    """Datasets are inputs (issue #16, item 19): the cache goes to EYERL_CACHE."""
+    from eyerl.data.frame_cache import default_cache_dir
+
+    before = sorted(p.relative_to(synth_dataset) for p in synth_dataset.rglob("*"))
+    monkeypatch.setenv("EYERL_CACHE", str(tmp_path / "cache"))
+    ds = DemoDataset.open(synth_dataset)
+    frames = open_frame_cache(ds, (64, 32))
+    assert frames.frame_counts == ds.frame_counts
+    assert sorted(p.relative_to(synth_dataset) for p in synth_dataset.rglob("*")) == before
+    folder = default_cache_dir(ds)
+    assert folder.is_relative_to(tmp_path / "cache") and any(folder.glob("atlas_64x32.*"))
