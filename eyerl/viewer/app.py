@@ -63,6 +63,9 @@ class ViewerConfig:
         checkpoint: a run directory, a folder of run directories or a checkpoint; the picker
             lists every checkpoint found and the latest is loaded first. A bad path is reported
             in the GUI and the untrained policy runs.
+        checkpoint_roots: further folders the GUI's checkpoint path box may load from. The box
+            reads only paths inside ``checkpoint`` or one of these (symlinks resolved), so a
+            browser cannot make the server walk any path it can reach.
         host: address to listen on. Only loopback addresses unless ``allow_remote``.
         port: port to listen on (0: any free port; viser moves up from a busy one).
         allow_remote: consent to listen on a non-loopback address (``eyerl view --host``).
@@ -78,6 +81,7 @@ class ViewerConfig:
 
     session: SessionConfig = field(default_factory=SessionConfig)
     checkpoint: Path | None = None
+    checkpoint_roots: tuple[Path, ...] = ()
     host: str = "127.0.0.1"
     port: int = 8080
     allow_remote: bool = False
@@ -237,6 +241,26 @@ class GazeViewer:
             self._after_policy_change()
             return True
 
+    def load_from_box(self, text: str | None) -> bool:
+        """Load what the GUI's path box names, only inside the configured checkpoint roots
+        (:attr:`ViewerConfig.checkpoint_roots` and ``checkpoint``); returns whether it loaded."""
+        if text is None:
+            return self.load_checkpoint(None)
+        path = Path(text).expanduser().resolve()
+        roots = [
+            Path(r).expanduser().resolve()
+            for r in (self.config.checkpoint, *self.config.checkpoint_roots)
+            if r is not None
+        ]
+        if not any(path == root or path.is_relative_to(root) for root in roots):
+            allowed = ", ".join(str(r) for r in roots) or "none (start with --checkpoint DIR)"
+            self.report_error(
+                f"could not load checkpoint {text}: outside the checkpoint folders this viewer "
+                f"serves ({allowed})"
+            )
+            return False
+        return self.load_checkpoint(path)
+
     def select_source(self, index: int) -> None:
         """Show panorama (search) or demo episode ``index`` of the session's sources."""
         with self._lock:
@@ -394,7 +418,7 @@ class GazeViewer:
 
     def _on_load(self, _: viser.GuiEvent) -> None:
         path = self.gui.path.value.strip() or None
-        self._queue(functools.partial(self.load_checkpoint, path))
+        self._queue(functools.partial(self.load_from_box, path))
 
     def _on_pick(self, event: viser.GuiEvent) -> None:
         if event.client is None:

@@ -133,29 +133,44 @@ def test_demo_mode_shows_the_arm_and_plays_the_video(tmp_path):
         v.stop()
 
 
-def test_cpu_demo_steps_per_second_at_b1(capsys, record_property):
-    """Measured and logged, not asserted (the issue's target: >= 15 steps/s on CPU)."""
+def test_cpu_demo_policy_steps_at_b1():
+    """The cpu-demo policy drives the viewer one step at a time: each step moves the step
+    counter by one, leaves a distribution over the 9 actions and a finite value, and keeps the
+    gaze within the env's elevation range. (Its speed is measured in benchmarks/viewer.py.)"""
     config = small_config(session=SessionConfig(panorama=PANORAMA, model="cpu-demo"))
     v = GazeViewer(config).start()
     try:
-        for _ in range(3):  # warm-up: first renders fill the map caches
-            v.step()
-        n = 30
-        t0 = time.perf_counter()
-        for _ in range(n):
-            v.step()
-        rate = n / (time.perf_counter() - t0)
-        cache = v.session.features
-        hits = cache.hits / max(1, cache.hits + cache.misses)
+        start = v.last.step
+        snaps = [v.step() for _ in range(5)]
     finally:
         v.stop()
-    record_property("viewer_steps_per_s_cpu_demo_b1", rate)
-    with capsys.disabled():
-        print(
-            f"\n[viewer] cpu-demo, B=1: {rate:.1f} policy steps/s (env + render + policy + draw; "
-            f"{hits:.0%} of backbone crops from the feature cache)"
-        )
-    assert rate > 0
+    assert [s.step for s in snaps] == list(range(start + 1, start + 6))
+    for snap in snaps:
+        assert snap.probs.shape == (9,) and snap.probs.sum() == pytest.approx(1.0, abs=1e-5)
+        assert (snap.probs >= 0).all() and math.isfinite(snap.value)
+        assert abs(snap.gaze[1]) <= math.radians(90.0)
+
+
+def test_path_box_loads_only_inside_the_checkpoint_roots(run_dir, tmp_path):
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    (outside / "checkpoints").symlink_to(run_dir / "checkpoints")  # a valid run, outside
+    link = run_dir.parent / "link_out"
+    if not link.exists():
+        link.symlink_to(outside, target_is_directory=True)  # inside by name, outside resolved
+    v = GazeViewer(small_config(checkpoint=run_dir.parent)).start()
+    try:
+        for escape in (str(outside), f"{run_dir}/../../{tmp_path.name}", str(link), "/etc"):
+            assert not v.load_from_box(escape)
+            assert "outside the checkpoint folders" in v.errors[-1]
+        assert v.load_from_box(str(run_dir))  # inside the root: loads
+        assert v.session.checkpoint is not None
+        assert v.session.checkpoint.is_relative_to(run_dir.resolve())
+    finally:
+        v.stop()
+    bare = GazeViewer(small_config())  # no --checkpoint: the box reads nothing
+    assert not bare.load_from_box(str(run_dir))
+    assert "start with --checkpoint" in bare.errors[-1]
 
 
 def test_taking_over_the_eye_holds_it_still_between_manual_moves(viewer):
