@@ -154,3 +154,25 @@ def test_token_positions_are_patch_centres_in_eye_pixels():
     spacing = pos[:, 0, 1, 0] - pos[:, 0, 0, 0]
     torch.testing.assert_close(spacing, torch.tensor(pyramid.crop_sizes) / grid)
     assert math.isclose(spacing[-1] / spacing[0], pyramid.crop_sizes[-1] / pyramid.crop_sizes[0])
+
+
+@pytest.mark.parametrize(
+    ("name", "layout_name"),
+    [("dinov2_vits14", "DINOV2_VITS14"), ("dinov3_vits16", "DINOV3_VITS16")],
+)
+def test_official_checkpoint_layout_loads_and_matches_the_random_architecture(name, layout_name):
+    """A state dict with the published names and shapes loads strictly (every key used, none
+    missing), and eyerl's own architecture for the preset has exactly that layout."""
+    from eyerl.models.backbones import BACKBONES, build_dino
+    from eyerl.models.vit import vit_from_state_dict
+
+    from . import dino_layouts
+
+    layout = getattr(dino_layouts, layout_name)
+    state = {key: torch.zeros(shape) for key, shape in layout.items()}
+    vit = vit_from_state_dict(state)  # strict load: a renamed or reshaped key fails here
+    loaded = {k: tuple(v.shape) for k, v in vit.state_dict().items()}
+    expected = {k: v for k, v in layout.items() if not k.endswith("attn.qkv.bias_mask")}
+    assert loaded == expected
+    random = build_dino(BACKBONES[name], None, pretrained=False)
+    assert {k: tuple(v.shape) for k, v in random.state_dict().items()} == expected

@@ -174,7 +174,7 @@ def test_presets_and_parameter_counts():
     assert PRESETS["release"].n_actions == 25 and PRESETS["release"].pyramid.levels == 3
     assert PRESETS["no-fovea"].pyramid.levels == 1 and PRESETS["no-fovea"].pyramid.resolution == 448
     for c in counts.values():
-        assert c["trainable"] == c["tokenisers"] + c["eye"] + c["hand"] > 0
+        assert c["tokenisers"] > 0 and c["eye"] > 0 and c["hand"] > 0
     assert (
         counts["tiny"]["trainable"] < counts["cpu-demo"]["trainable"] < counts["paper"]["trainable"]
     )
@@ -206,3 +206,30 @@ def test_a_pyramid_of_the_wrong_shape_is_a_clear_error(tiny_fort, tiny_config):
     obs = obs.exclude("pyramid").set("pyramid", torch.rand(1, 2, 3, 3, 32, 32))
     with pytest.raises(ValueError, match="env's pyramid"):
         tiny_fort.sequence(obs)
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_parameter_groups_cover_the_model_without_overlap(name):
+    """Eye, hand and shared groups against model.parameters() itself: every trainable parameter
+    is in exactly one group, and the frozen backbone in none."""
+    cfg = PRESETS[name]
+    cfg = dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, pretrained=False))
+    fort = cfg.setup()
+    groups = {
+        "eye": fort.eye_parameters(),
+        "shared": fort.shared_parameters(),
+        "hand": fort.hand_parameters(),
+    }
+    owner: dict[int, str] = {}
+    for group, params in groups.items():
+        for p in params:
+            assert id(p) not in owner, f"a parameter is in both {owner[id(p)]} and {group}"
+            owner[id(p)] = group
+    backbone = {id(p) for p in fort.backbone.parameters()}
+    for pname, p in fort.named_parameters():
+        if id(p) in backbone:
+            assert id(p) not in owner and not p.requires_grad, f"{pname}: backbone in a group"
+        else:
+            assert id(p) in owner, f"{pname}: trainable but in no parameter group"
+    counts = parameter_counts(fort)
+    assert counts["trainable"] == sum(p.numel() for p in fort.parameters() if id(p) in owner)
