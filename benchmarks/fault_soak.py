@@ -177,11 +177,11 @@ class Injector:
         elif kind == "camera_stall":
             self.cameras[-1].stall = True
         elif kind == "late_chunk":
-            self.chunk_faults.append("late")
+            self.chunk_faults.insert(0, "late")  # the very next chunk
         elif kind == "stale_chunks":
             self.chunk_faults += ["stale"] * 12  # 0.8 s of chunks: past stale_after
         elif kind == "wrong_clock_chunk":
-            self.chunk_faults.append("wrong_clock")
+            self.chunk_faults.insert(0, "wrong_clock")
         elif kind == "ctrl_c":
             raise KeyboardInterrupt
 
