@@ -294,8 +294,8 @@ class Gimbal:
                 self._fault.stop_errors += self._stop_quietly().errors
             else:
                 with self._faults_on_error():
-                    self._armed = False
                     self._exchange_all(Stop())
+                    self._armed = False  # only now: an interrupted stop leaves the watchdog on
         self._raise_pending()
 
     def clear_fault(self) -> None:
@@ -419,7 +419,6 @@ class Gimbal:
         Stops go out before the input is flushed, so a failing flush cannot prevent them; a
         Stop left unanswered is sent once more after the flush.
         """
-        self._armed = False
         report = StopReport()
         self._stop_round([motor_id for motor_id, _ in self._axes], report)
         if report.unanswered or report.unsent:
@@ -429,6 +428,7 @@ class Gimbal:
                 report.errors.append(error)
             retry, report.unanswered, report.unsent = report.unanswered + report.unsent, [], []
             self._stop_round(retry, report)
+        self._armed = False  # only now: a stop interrupted half-way leaves the watchdog on
         return report
 
     def _stop_round(self, motor_ids: list[int], report: StopReport) -> None:
