@@ -1,7 +1,7 @@
 """Fault soak: recipes/deploy.py's loop on its fake backend, with random faults injected.
 
 Usage:
-    python benchmarks/fault_soak.py                  # 90 s of episodes, under 2 min in all
+    python benchmarks/fault_soak.py                  # 75 s of episodes, under 2 min in all
     python benchmarks/fault_soak.py --seconds 12 --steps 10   # CI (tests/hardware/test_fault_soak.py)
 
 Each episode is one ``deploy.main`` run (an untrained tiny eye and hand on simulated LK-TECH
@@ -56,7 +56,7 @@ PERIOD = 1 / 15  # s; the hand's chunk period
 
 @dataclass(frozen=True)
 class SoakConfig:
-    seconds: float = 90.0
+    seconds: float = 75.0
     """Wall time to keep starting episodes (the last one finishes after it)."""
     seed: int = 0
     steps: int = 16
