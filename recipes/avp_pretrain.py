@@ -18,6 +18,7 @@ import dataclasses
 from scene_search import PRESETS as SEARCH_PRESETS
 from scene_search import SearchConfig, main
 
+from eyerl.errors import run_cli
 from eyerl.train.cli import preset_cli
 
 PRESETS: dict[str, SearchConfig] = {
@@ -35,4 +36,4 @@ for _name in ("cpu-search", "smoke-search"):
     )  # fmt: skip
 
 if __name__ == "__main__":
-    main(preset_cli(PRESETS, default="cpu-demo"))
+    run_cli(lambda: main(preset_cli(PRESETS, default="cpu-demo")))

@@ -61,6 +61,9 @@ def run(cfg: DemoConfig) -> dict:
         out=cfg.out / "run",
         iterations=cfg.iterations or preset.iterations,
         resume=_has_checkpoint(cfg.out / "run"),
+        overwrite=not _has_checkpoint(
+            cfg.out / "run"
+        ),  # a run that died before its first checkpoint
     )
     if not _finished(train_cfg.out, train_cfg.iterations):
         print(f"[1/2] training the eye: {train_cfg.iterations} PPO iterations -> {train_cfg.out}")

@@ -41,6 +41,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from eyerl.data import list_panoramas, load_panorama
 from eyerl.data.scenes import scene_files
 from eyerl.envs import ACTION_SETS, make_search_env
+from eyerl.errors import run_cli
 from eyerl.eval import (
     ObjectSearchProtocol,
     SceneSearchProtocol,
@@ -61,6 +62,8 @@ from eyerl.models import make_eye_operator
 from eyerl.train.checkpoint import latest
 from eyerl.train.features import PyramidFeatures
 from eyerl.train.loading import load_fort
+from eyerl.train.preflight import check_positive
+from eyerl.train.rundir import claim_run_dir
 from eyerl.train.tables import search_lattice, table_builder
 
 #: The held-out scene sets scene search reports, each on its own (eyerl.data.scenes).
@@ -121,6 +124,9 @@ class SceneSearchEval:
     panorama_width: int = 1024
     video: Path | None = None
     """Also write an MP4 of the policy searching a random view of the first panorama here."""
+
+    def __post_init__(self) -> None:
+        check_positive(self, "seeds", "panorama_width")
 
 
 def scene_search(cfg: SceneSearchEval) -> dict[str, dict]:
@@ -216,6 +222,9 @@ class ObjectSearchEval:
     """Searches per panorama and seed (one env each)."""
     panorama_width: int = 1024
 
+    def __post_init__(self) -> None:
+        check_positive(self, "seeds", "budget", "trials", "panorama_width")
+
 
 def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
     """{set: {"policy": metrics, "random_walk": metrics}}. Pasted placements change with the
@@ -285,13 +294,14 @@ def main(argv: list[str] | None = None) -> int:
         {"scene-search": SceneSearchEval, "object-search": ObjectSearchEval, "bcrl": bcrl.BCRLEval},
         args=argv,
     )
-    if isinstance(cmd, bcrl.BCRLEval):
-        return bcrl.main(cmd)
-    tables = scene_search(cmd) if isinstance(cmd, SceneSearchEval) else object_search(cmd)
+    with claim_run_dir(cmd.out, resume=True):  # an existing --out is reused, never shared
+        if isinstance(cmd, bcrl.BCRLEval):
+            return bcrl.main(cmd)
+        tables = scene_search(cmd) if isinstance(cmd, SceneSearchEval) else object_search(cmd)
     print(set_tables_markdown(tables))
     print(f"results: {cmd.out / 'results.json'}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

@@ -43,18 +43,27 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from eyerl.data import assets_dir
-from eyerl.data.scenes import TRAIN_PANORAMAS, scene_files
+from eyerl.data.scenes import SCENE_SETS, TRAIN_PANORAMAS, scene_files
 from eyerl.envs import ACTION_SETS, make_search_env
+from eyerl.errors import run_cli
 from eyerl.eval import SceneSearchProtocol, run_scene_search, summarize
 from eyerl.eval.video import write_search_rollout
 from eyerl.io import write_bytes
 from eyerl.models import PRESETS as MODELS
 from eyerl.models import make_eye_operator
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
-from eyerl.train.checkpoint import Progress, latest, rotation
+from eyerl.train.checkpoint import Progress, latest, resume_checkpoint, rotation, save_checkpoint
 from eyerl.train.cli import preset_cli
 from eyerl.train.features import PyramidFeatures
 from eyerl.train.logging import LoggerKind, make_logger
+from eyerl.train.preflight import (
+    check_device,
+    check_inputs,
+    check_positive,
+    check_weights,
+    with_backbone_weights,
+)
+from eyerl.train.rundir import owns_run_dir, write_run_config
 from eyerl.train.tables import quiet_torchrl, search_lattice, table_builder
 
 
@@ -104,7 +113,11 @@ class SearchConfig:
     curve_scenes: str = "val-mosaics"
     """Validation scenes for the curve: never the held-out evaluation sets."""
     resume: bool = False
-    """Continue from the run directory's latest checkpoint."""
+    """Continue from the run directory's latest intact checkpoint."""
+    overwrite: bool = False
+    """Replace the run already in --out (without it, and without --resume, it is refused)."""
+    backbone_weights: Path | None = None
+    """Local checkpoint of a pretrained backbone (paper/release: DINO); default: its env var."""
     seed: int = 0
     device: str = "cpu"
     threads: int = 0
@@ -146,13 +159,36 @@ PRESETS: dict[str, SearchConfig] = {
 }  # fmt: skip
 
 
-def make_fort(cfg: SearchConfig):
-    model = MODELS[cfg.model]
+def model_config(cfg: SearchConfig):
+    model = dataclasses.replace(MODELS[cfg.model], n_actions=ACTION_SETS[cfg.action_set].n)
     if cfg.random_backbone:
-        model = dataclasses.replace(
+        return dataclasses.replace(
             model, backbone=dataclasses.replace(model.backbone, pretrained=False)
         )
-    return dataclasses.replace(model, n_actions=ACTION_SETS[cfg.action_set].n).setup()
+    return with_backbone_weights(model, cfg.backbone_weights)
+
+
+def make_fort(cfg: SearchConfig):
+    return model_config(cfg).setup()
+
+
+def check_config(cfg: SearchConfig) -> None:
+    """Everything checked before the first write (the run directory is untouched on failure)."""
+    check_positive(cfg, "iterations", "batch_size", "episode_steps", "checkpoint_every")
+    if cfg.scenes is None:
+        check_inputs(cfg.panoramas, "--panoramas")
+    elif cfg.scenes not in SCENE_SETS:
+        raise ValueError(f"--scenes: {cfg.scenes!r} is not one of {sorted(SCENE_SETS)}")
+    if cfg.model not in MODELS:
+        raise ValueError(f"--model: {cfg.model!r} is not one of {sorted(MODELS)}")
+    readout = MODELS[cfg.model].eye.readout
+    if cfg.ppo.minibatch_frames and (readout is None or readout.mode != "head"):
+        raise ValueError(f"--ppo.minibatch-frames: the {cfg.model!r} eye has a memory; use 0")
+    if cfg.tables and not cfg.lattice:
+        raise ValueError("--tables needs --lattice (gazes on the action lattice)")
+    check_device(cfg.device)
+    if not cfg.random_backbone:
+        check_weights(model_config(cfg))
 
 
 def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episode_steps=None):
@@ -183,18 +219,12 @@ def make_eye(fort, env):
     return make_eye_operator(fort, precomputed_features=tables is None, tables=tables)
 
 
+@owns_run_dir(check_config)
 def main(cfg: SearchConfig) -> Path:
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     quiet_torchrl()
     torch.manual_seed(cfg.seed)
-    readout = MODELS[cfg.model].eye.readout
-    if cfg.ppo.minibatch_frames and (readout is None or readout.mode != "head"):
-        raise ValueError(f"--ppo.minibatch-frames: the {cfg.model!r} eye has a memory; use 0")
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    (cfg.out / "config.json").write_text(
-        json.dumps({"recipe": "scene_search", **_jsonable(cfg)}, indent=2)
-    )
 
     # The model, the env (its feature tables or cache built with the model's frozen backbone),
     # the learner.
@@ -220,7 +250,8 @@ def main(cfg: SearchConfig) -> Path:
     )
     rotate = rotation(cfg.out)
     if cfg.resume:
-        ckpt.load(latest(cfg.out))
+        ckpt.load(resume_checkpoint(cfg.out))
+    write_run_config(cfg.out, {"recipe": "scene_search", **_jsonable(cfg)})  # after the load
     logger = make_logger(cfg.logger, cfg.out / "log", exp_name=cfg.task)
 
     # The loop: collect whole episodes, update the eye, log, checkpoint, measure the curve.
@@ -242,7 +273,7 @@ def main(cfg: SearchConfig) -> Path:
             logger.log_scalar(key, value, step=it)
         progress["iteration"] = it + 1
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations:
-            rotate.save(ckpt, step=it + 1)
+            save_checkpoint(rotate, ckpt, it + 1)
         bar.set_postfix(
             reward=f"{metrics['reward']:.3f}", fps=f"{metrics['frames_per_s']:.0f}",
             **({"val_match": f"{curve.last:.2f}"} if curve is not None and curve.points else {}),
@@ -306,4 +337,4 @@ def _jsonable(cfg) -> dict:
 
 
 if __name__ == "__main__":
-    main(preset_cli(PRESETS, default="cpu-demo"))
+    run_cli(lambda: main(preset_cli(PRESETS, default="cpu-search")))

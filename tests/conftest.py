@@ -1,7 +1,8 @@
-"""Shared fixtures: the real panoramas that ship with eyerl."""
+"""Shared fixtures: the real panoramas that ship with eyerl; a private eyerl cache dir."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -10,6 +11,13 @@ import torch
 from eyerl.data import assets_dir, load_panorama
 
 TEST_DATA = Path(__file__).resolve().parent / "data"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory) -> None:
+    """Caches (frame caches, ...) go to a session folder, not the user's ~/.cache/eyerl."""
+    if "EYERL_CACHE" not in os.environ:
+        os.environ["EYERL_CACHE"] = str(tmp_path_factory.mktemp("eyerl-cache"))
 
 
 @pytest.fixture(scope="session")
@@ -37,13 +45,3 @@ def world_map() -> torch.Tensor:
 @pytest.fixture(scope="session")
 def axes_cube() -> torch.Tensor:
     return load_panorama(assets_dir() / "axes_cube_1024x512.png")
-
-
-@pytest.fixture(scope="session", autouse=True)
-def user_cache(tmp_path_factory) -> Path:
-    """Tests write derived data (feature tables, scene sets) to a fresh cache, never the user's."""
-    import os
-
-    path = tmp_path_factory.mktemp("eyerl_cache")
-    os.environ["EYERL_CACHE"] = str(path)
-    return path
