@@ -13,8 +13,9 @@ Shapes (P panoramas, A x E lattice gazes, L levels, G2 tokens a level, C channel
 
 Entries equal the render-and-backbone path bit for bit (in the table's dtype): they are made by
 the same sampler and the same backbone call on the same crops. Tables are cached per panorama
-under ``cache_dir() / "tables"``, keyed by the panorama's content, the pyramid, the backbone's
-weights, the lattice and the target list; a corrupt or stale file is rebuilt with a warning.
+under ``cache_dir() / "tables"``, keyed by the panorama's content, the renderer's version, the
+pyramid, the backbone's weights, the lattice and the target list; a corrupt or stale file is
+rebuilt with a warning.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from tqdm import tqdm
 
 from eyerl.io import atomic_path, cache_dir
 from eyerl.render import FovealPyramid, PinholeCamera, sampler_for
+from eyerl.render.sampler import RENDER_VERSION
 from eyerl.render.texture import EquirectTextures
 
 FORMAT_VERSION = 1
@@ -335,7 +337,7 @@ class TableBuilder:
     def _key(self, textures: EquirectTextures, p: int, spec: TargetSpec) -> str:
         h = hashlib.blake2b(digest_size=16)
         for part in (
-            f"v{FORMAT_VERSION}", repr(self.pyramid), self.backbone_id, repr(self.lattice),
+            f"v{FORMAT_VERSION}", f"render{RENDER_VERSION}", repr(self.pyramid), self.backbone_id, repr(self.lattice),
             str(self.dtype), f"{textures.layout}",
         ):  # fmt: skip
             h.update(part.encode())

@@ -28,6 +28,10 @@ from eyerl.render.texture import EquirectTextures
 
 Backend = Literal["auto", "opencv", "torch"]
 
+#: Bumped whenever rendered pixels change (filtering, maps): derived data keyed by it, such as
+#: lattice feature tables, is rebuilt rather than read stale.
+RENDER_VERSION = 1
+
 
 class EquirectSampler:
     """Renders V fixed ray bundles (e.g. the L pyramid levels) for a batch of gazes.

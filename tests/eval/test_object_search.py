@@ -107,14 +107,15 @@ def test_evaluate_object_search_on_the_avp_smoke_checkpoint(tmp_path: Path) -> N
     ev = load("evaluate")
     out = tmp_path / "eval"
     args = ["object-search", "--checkpoint", str(run), "--out", str(out), "--seeds", "2"]
-    assert ev.main([*args, "--trials", "2", "--budget", "6", "--panorama-width", "256"]) == 0
+    args += ["--trials", "2", "--budget", "6", "--panorama-width", "256", "--scenes", "ood-maps"]
+    assert ev.main(args) == 0
 
     def no_nan(name):
         raise AssertionError(f"results.json is not standard JSON: {name}")
 
     results = json.loads((out / "results.json").read_text(), parse_constant=no_nan)
     for method in ("policy", "random_walk"):
-        row = results[method]
+        row = results["ood-maps"][method]
         assert 0.0 <= row["success"] <= 1.0
         assert isinstance(row["success_std"], float)
         for key in ("mean_steps", "mean_seconds"):  # null when nothing was found
@@ -123,5 +124,5 @@ def test_evaluate_object_search_on_the_avp_smoke_checkpoint(tmp_path: Path) -> N
             else:
                 assert isinstance(row[key], float)
     assert results["meta"]["protocol"]["budget"] == 6
-    for name in ("results.md", "success_by_step.png", "gaze_path.png"):
+    for name in ("results.md", "ood-maps_success_by_step.png", "ood-maps_gaze_path.png"):
         assert (out / name).stat().st_size > 0

@@ -108,6 +108,19 @@ def test_search_preset_on_lattice_tables_trains_resumes_and_evaluates(tmp_path):
     assert ev.main([*args, "--panorama-width", "256", "--scenes", "smoke"]) == 0
     results = json.loads((out / "results.json").read_text())
     assert set(results["smoke"]) == {"policy", "random_walk"}
+    # The recipe's random walk is the library's, run by hand with the same seeds: a known answer.
+    from eyerl.data.scenes import scene_files
+    from eyerl.eval import SceneSearchProtocol, run_scene_search, summarize
+
+    fort, run = load_fort(straight)
+    files = scene_files("smoke", 256)
+    env, _ = ev.eval_env(fort, run, files, batch_size=len(files), steps=480, panorama_width=256,
+                         target_fov_deg=(40.0, 40.0))  # fmt: skip
+    env.base_env.set_seed(0)
+    trace = run_scene_search(
+        env, None, SceneSearchProtocol(), generator=torch.Generator().manual_seed(0)
+    )
+    assert results["smoke"]["random_walk"]["exact_match"] == summarize(trace)["exact_match"]
 
 
 def test_paper_preset_runs_on_tables_with_a_random_backbone(tmp_path):
