@@ -13,7 +13,8 @@ panorama (Jordan Pond, downsized), so 64 views per batch. Anchors:
   environment, rotating the rays and converting them to equirect coordinates each step (what
   the released EyeRobot code does; no anti-aliasing, no seam handling).
 
-eyerl is timed with fresh continuous gazes every batch (cache misses of the per-elevation map
+The CPU methods are timed round-robin, one batch of each per round, so a loaded machine slows
+them alike. eyerl is timed with fresh continuous gazes every batch (cache misses of the per-elevation map
 cache are included once; the first-order elevation correction runs on every view) and with
 gazes on a 0.5 deg lattice (the correction is skipped). Prints a Markdown table, then, as its
 last line, one JSON object with the figures.
@@ -69,6 +70,22 @@ def timeit(
     return statistics.median(times)
 
 
+def interleaved(methods: dict[str, tuple[Callable[[int], object], int]]) -> dict[str, float]:
+    """Median seconds per call of each method, timed round-robin (one call of each per round,
+    after one warm-up call each), so that a shared machine's changing load hits every method
+    alike and the ratios stay meaningful."""
+    for fn, _ in methods.values():
+        fn(-1)
+    times: dict[str, list[float]] = {name: [] for name in methods}
+    for i in range(max(n for _, n in methods.values())):
+        for name, (fn, n) in methods.items():
+            if i < n:
+                t0 = time.perf_counter()
+                fn(i)
+                times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(t) for name, t in times.items()}
+
+
 def gazes(rng: np.random.Generator, b: int, lattice: bool) -> tuple[torch.Tensor, torch.Tensor]:
     az = rng.uniform(-math.pi, math.pi, b)
     el = rng.uniform(math.radians(-30), math.radians(30), b)
@@ -115,17 +132,20 @@ def main(cfg: Config) -> None:
         cache.get(k)
     warm_s = time.perf_counter() - t0
     out = torch.empty(b, nl, 3, r, r)
+    cpu: dict[str, tuple[Callable[[int], object], int]] = {}  # name -> (fn(i), repeats)
     for lattice in (False, True):
         g = [gazes(rng, b, lattice) for _ in range(cfg.repeats + 1)]
-        t = timeit(lambda i, g=g: sampler(textures, *g[i], out=out), cfg.repeats)
-        rows.append(("cpu", f"eyerl ({'lattice' if lattice else 'continuous'} gazes)", views / t))
+        name = f"eyerl ({'lattice' if lattice else 'continuous'} gazes)"
+        cpu[name] = (lambda i, g=g: sampler(textures, *g[i], out=out), cfg.repeats)
     # The same maps through one batched grid_sample (the CUDA path, no loop over views): shows
     # why the CPU path loops over OpenCV remap calls instead.
     torch_sampler = EquirectSampler(sampler.directions, sampler.valid, backend="torch")
     torch_sampler._caches = sampler._caches  # share the warm map cache
     g = [gazes(rng, b, False) for _ in range(cfg.repeats + 1)]
-    t = timeit(lambda i, g=g: torch_sampler(textures, *g[i], out=out), max(2, cfg.repeats // 3))
-    rows.append(("cpu", "eyerl torch backend (one grid_sample, no loop)", views / t))
+    cpu["eyerl torch backend (one grid_sample, no loop)"] = (
+        lambda i, g=g: torch_sampler(textures, *g[i], out=out),
+        max(2, cfg.repeats // 3),
+    )
 
     # py360convert: one e2p call per view, at each crop's horizontal field of view.
     import py360convert
@@ -148,8 +168,7 @@ def main(cfg: Config) -> None:
                     img, fov, -math.degrees(az[j]), math.degrees(el[j]), (r, r), mode="bilinear"
                 )
 
-    t = timeit(py360, max(2, cfg.repeats // 5))
-    rows.append(("cpu", "py360convert e2p, one call per view", views / t))
+    cpu["py360convert e2p, one call per view"] = (py360, max(2, cfg.repeats // 5))
 
     # OpenCV remap with precomputed float maps: the floor.
     maps = []
@@ -164,17 +183,17 @@ def main(cfg: Config) -> None:
         for mx, my in maps:
             cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
-    t = timeit(floor, cfg.repeats)
-    rows.append(("cpu", "OpenCV remap, precomputed maps (floor)", views / t))
+    cpu["OpenCV remap, precomputed maps (floor)"] = (floor, cfg.repeats)
 
     # Released-style per-env grid_sample loop.
     pano_f = (pano.float() / 255)[None]
     rays_f = rays.float()
     g = [gazes(rng, b, False) for _ in range(cfg.repeats + 1)]
-    t = timeit(
-        lambda i: released_style_loop(pano_f, rays_f, g[i][0].float(), g[i][1].float()), cfg.repeats
+    cpu["per-env grid_sample loop (released style)"] = (
+        lambda i, g=g: released_style_loop(pano_f, rays_f, g[i][0].float(), g[i][1].float()),
+        cfg.repeats,
     )
-    rows.append(("cpu", "per-env grid_sample loop (released style)", views / t))
+    rows += [("cpu", name, views / t) for name, t in interleaved(cpu).items()]
 
     if torch.cuda.is_available():
         dev = torch.device("cuda")

@@ -9,37 +9,92 @@ Per pixel a cached entry stores, in atlas texels,
     X = A + s * S + eps * DX,     Y = B + eps * DY
 
 where s in [0, 1) is the azimuth shift in turns, S the width of the pixel's mip level and eps
-the residual elevation (rad). The mip level of each pixel comes from its footprint: the longer
-of the two texel-space steps to its neighbouring pixels, rounded to the nearest half octave.
+the residual elevation (rad).
+
+Anti-aliasing is anisotropic. A pixel's footprint on the panorama is an ellipse, long along
+the rows away from the horizon (rows are stretched by 1 / cos(latitude)). Its mip level comes
+from the footprint's *minor* extent (rounded to the nearest half octave), and where the major
+extent spans more than one texel of that level the pixel averages n taps spread evenly along
+the major axis (at most ``MAX_TAPS``; beyond that the level coarsens). An isotropic level
+chosen for the major axis would blur the minor one too, which is what the looking-down views
+of the workspace suffered. Only those anisotropic pixels carry taps (:class:`AxisTaps`), so
+a view near the horizon costs one bilinear sample per pixel, as before.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
 
 import torch
-from jaxtyping import Bool, Float
+from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from eyerl.render.geometry import R_world_camera, direction_to_angles
 from eyerl.render.texture import ELEVATION_STEP_DEG, AtlasLayout
 
+#: Most taps a pixel takes along its footprint's major axis.
+MAX_TAPS = 8
+#: Tap lists are padded to a multiple of this many pixels (rows of one cv2.remap call).
+TAP_ROW = 128
+
+
+@dataclass(frozen=True)
+class AxisTaps:
+    """The K anisotropic pixels of a map and their taps along the major axis (K padded to a
+    multiple of ``TAP_ROW`` by repeating the last pixel; a map with none holds one identity row).
+
+    Attributes:
+        pixel: (K,) int64 flat index into (V, h, w).
+        A, B: (MAX_TAPS, K) float32 atlas coordinates of each tap, as ``MapEntry.A`` / ``.B``.
+        weight: (MAX_TAPS, K) float32, 1/n for a pixel's n taps, 0 for the unused ones.
+        S, DX, DY: (K,) float32, the pixel's level width and elevation derivatives.
+        used: taps the busiest pixel takes (rows of A, B and weight that carry any weight).
+    """
+
+    pixel: Int[Tensor, " K"]
+    A: Float[Tensor, "T K"]
+    B: Float[Tensor, "T K"]
+    weight: Float[Tensor, "T K"]
+    S: Float[Tensor, " K"]
+    DX: Float[Tensor, " K"]
+    DY: Float[Tensor, " K"]
+    used: int
+
+    FIELDS = ("pixel", "A", "B", "weight", "S", "DX", "DY")
+
+    def to(self, device: torch.device | str) -> AxisTaps:
+        return dataclasses.replace(self, **{f: getattr(self, f).to(device) for f in self.FIELDS})
+
+    @property
+    def nbytes(self) -> int:
+        return sum(getattr(self, f).numel() * getattr(self, f).element_size() for f in self.FIELDS)
+
 
 @dataclass(frozen=True)
 class MapEntry:
-    """Cached sampling map at one grid elevation; every field is (V, h, w) float32."""
+    """Cached sampling map at one grid elevation; A, S, DX, B, DY are (V, h, w) float32 (the
+    centre tap of every pixel), ``taps`` the extra taps of the anisotropic pixels."""
 
     A: Tensor
     S: Tensor
     DX: Tensor
     B: Tensor
     DY: Tensor
+    taps: AxisTaps
+
+    FIELDS = ("A", "S", "DX", "B", "DY")
 
     @property
     def nbytes(self) -> int:
-        return sum(t.numel() * t.element_size() for t in (self.A, self.S, self.DX, self.B, self.DY))
+        own = sum(getattr(self, f).numel() * getattr(self, f).element_size() for f in self.FIELDS)
+        return own + self.taps.nbytes
+
+    def to(self, device: torch.device | str) -> MapEntry:
+        moved = {f: getattr(self, f).to(device) for f in self.FIELDS}
+        return dataclasses.replace(self, taps=self.taps.to(device), **moved)
 
 
 def equirect_uv(
@@ -73,8 +128,9 @@ def _wrap_half(x: Tensor) -> Tensor:
     return torch.remainder(x + 0.5, 1.0) - 0.5
 
 
-def _footprint(un: Tensor, vn: Tensor, width: int, height: int) -> Tensor:
-    """Longest texel-space step (level-0 texels) from each pixel to its grid neighbours."""
+def _jacobian(un: Tensor, vn: Tensor, width: int, height: int) -> tuple[Tensor, ...]:
+    """Texel-space steps (level-0 texels) from each pixel to its grid neighbours:
+    (du_j, dv_j) along the image's x (column) axis and (du_i, dv_i) along its y (row) axis."""
 
     def grad(x: Tensor, dim: int, wrap: bool) -> Tensor:
         n = x.shape[dim]
@@ -90,7 +146,66 @@ def _footprint(un: Tensor, vn: Tensor, width: int, height: int) -> Tensor:
 
     du_j, du_i = grad(un, -1, True) * width, grad(un, -2, True) * width
     dv_j, dv_i = grad(vn, -1, False) * height, grad(vn, -2, False) * height
-    return torch.maximum(torch.hypot(du_j, dv_j), torch.hypot(du_i, dv_i))
+    return du_j, dv_j, du_i, dv_i
+
+
+def footprint_axes(
+    un: Tensor, vn: Tensor, width: int, height: int
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The ellipse a pixel covers in the panorama: semi-axis lengths along its major and minor
+    axes (level-0 texels per output pixel, major >= minor) and the major axis' unit direction
+    (du, dv) in texel space. All (V, h, w).
+
+    The ellipse is the image of the unit pixel disc under the Jacobian J = [[du_j, du_i],
+    [dv_j, dv_i]]; its axes are J's singular values. An equirect panorama stretches rows by
+    1 / cos(latitude), so away from the horizon the footprint is long along u and short along v.
+    """
+    du_j, dv_j, du_i, dv_i = _jacobian(un, vn, width, height)
+    a = du_j * du_j + du_i * du_i  # J J^T = [[a, b], [b, c]]
+    b = du_j * dv_j + du_i * dv_i
+    c = dv_j * dv_j + dv_i * dv_i
+    half_sum, root = (a + c) / 2, torch.hypot((a - c) / 2, b)
+    major = (half_sum + root).clamp_min(0).sqrt()
+    minor = (half_sum - root).clamp_min(0).sqrt()
+    theta = 0.5 * torch.atan2(2 * b, a - c)
+    return major, minor, torch.cos(theta), torch.sin(theta)
+
+
+def level_and_taps(
+    major: Tensor, minor: Tensor, levels: int
+) -> tuple[Int[Tensor, "V h w"], Int[Tensor, "V h w"]]:
+    """Mip level k (half octaves) and tap count n for footprint extents in level-0 texels.
+
+    The level resolves the minor extent (or major / MAX_TAPS where the taps could not cover the
+    major one); the n taps along the major axis are at most one level-k texel apart, so each
+    tap's own filter (the level's box) covers the gap to the next.
+    """
+    k = torch.round(2 * torch.log2(torch.maximum(minor, major / MAX_TAPS).clamp_min(1e-6)))
+    k = k.clamp(0, levels - 1)
+    texel = torch.exp2(k / 2)
+    n = torch.ceil(major / texel - TAP_SLACK).clamp(1, MAX_TAPS)
+    return k.long(), n.long()
+
+
+#: A pixel takes a second tap only once its major extent exceeds (1 + TAP_SLACK) level texels.
+TAP_SLACK = 0.25
+
+
+def _atlas_xy(
+    un: Tensor, vn: Tensor, k: Tensor, layout: AtlasLayout
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Atlas coordinates (A, B) of normalised equirect points at levels k, the level widths
+    and heights, and whether the row was clamped at a pole."""
+    lw = torch.tensor([lv.width for lv in layout.levels], dtype=torch.float64)[k]
+    lh = torch.tensor([lv.height for lv in layout.levels], dtype=torch.float64)[k]
+    lx = torch.tensor([lv.x0 for lv in layout.levels], dtype=torch.float64)[k]
+    ly = torch.tensor([lv.y0 for lv in layout.levels], dtype=torch.float64)[k]
+    m = layout.margin
+    y = vn * lh - 0.5
+    clipped = (y < -0.5) | (y > lh - 0.5)
+    A = lx + m + torch.remainder(un, 1.0) * lw - 0.5
+    B = ly + m + torch.maximum(torch.minimum(y, lh - 0.5), torch.full_like(y, -0.5))
+    return A, B, lw, lh, clipped
 
 
 def compute_entry(
@@ -99,27 +214,22 @@ def compute_entry(
     layout: AtlasLayout,
     elevation: float,
 ) -> MapEntry:
-    """Exact sampling map at ``elevation`` (rad) with its elevation derivative (float64, stored float32)."""
+    """Exact sampling map at ``elevation`` (rad) with its elevation derivative (float64, stored
+    float32), and the taps of its anisotropic pixels."""
     un, vn, dun, dvn = equirect_uv(directions, elevation)
+    width, height = layout.width, layout.height
 
-    rho = _footprint(un, vn, layout.width, layout.height)
-    k = torch.round(2 * torch.log2(rho.clamp_min(1e-6))).clamp(0, len(layout.levels) - 1).long()
-    lw = torch.tensor([lv.width for lv in layout.levels], dtype=torch.float64)[k]
-    lh = torch.tensor([lv.height for lv in layout.levels], dtype=torch.float64)[k]
-    lx = torch.tensor([lv.x0 for lv in layout.levels], dtype=torch.float64)[k]
-    ly = torch.tensor([lv.y0 for lv in layout.levels], dtype=torch.float64)[k]
-    m = layout.margin
+    major, minor, cu, cv = footprint_axes(un, vn, width, height)
+    k, n = level_and_taps(major, minor, len(layout.levels))
+    n = torch.where(valid, n, torch.ones_like(n))
+    A, B, lw, lh, clipped = _atlas_xy(un, vn, k, layout)
 
     # The correction may move a sample at most margin - 1 texels (only near the poles does the
     # linearisation ask for more; there the azimuth hardly matters).
     eps_max = math.radians(ELEVATION_STEP_DEG) / 2
-    limit = (m - 1) / eps_max
-    y = vn * lh - 0.5
-    clipped = (y < -0.5) | (y > lh - 0.5)
-    A = lx + m + un * lw - 0.5
+    limit = (layout.margin - 1) / eps_max
     DX = (dun * lw).clamp(-limit, limit)
-    B = ly + m + y.clamp(min=-0.5 * torch.ones_like(lh), max=lh - 0.5)
-    DY = torch.where(clipped, torch.zeros_like(y), (dvn * lh).clamp(-limit, limit))
+    DY = torch.where(clipped, torch.zeros_like(lh), (dvn * lh).clamp(-limit, limit))
 
     bx, by = layout.black_xy
     zero = torch.zeros_like(A)
@@ -128,7 +238,42 @@ def compute_entry(
     DX = torch.where(valid, DX, zero)
     B = torch.where(valid, B, zero + by)
     DY = torch.where(valid, DY, zero)
-    return MapEntry(*(t.to(torch.float32).contiguous() for t in (A, S, DX, B, DY)))
+
+    # Taps of the anisotropic pixels, busiest first, spread evenly over the major extent.
+    flat_n = n.reshape(-1)
+    order = torch.argsort(flat_n, descending=True, stable=True)
+    pixel = order[flat_n[order] > 1]
+    if pixel.numel() == 0:
+        pixel = torch.zeros(1, dtype=torch.long)
+        counts = torch.ones(1, dtype=torch.long)
+    else:
+        counts = flat_n[pixel]
+    pad = (-pixel.numel()) % TAP_ROW
+    pixel = torch.cat((pixel, pixel[-1:].expand(pad)))
+    counts = torch.cat((counts, counts[-1:].expand(pad)))
+
+    def at(x: Tensor) -> Tensor:
+        return x.reshape(-1)[pixel]
+
+    t = torch.arange(MAX_TAPS, dtype=torch.float64)[:, None]
+    cnt = counts.to(torch.float64)[None]
+    frac = torch.where(t < cnt, (t + 0.5) / cnt - 0.5, torch.zeros_like(t * cnt))
+    span = at(major)[None] * frac  # (T, K) level-0 texels along the major axis
+    tu = at(un)[None] + span * at(cu)[None] / width
+    tv = at(vn)[None] + span * at(cv)[None] / height
+    tA, tB, _, _, _ = _atlas_xy(tu, tv, at(k)[None].expand_as(tu), layout)
+    taps = AxisTaps(
+        pixel=pixel,
+        A=tA.to(torch.float32).contiguous(),
+        B=tB.to(torch.float32).contiguous(),
+        weight=torch.where(t < cnt, 1 / cnt, torch.zeros_like(frac)).to(torch.float32),
+        S=at(S).to(torch.float32),
+        DX=at(DX).to(torch.float32),
+        DY=at(DY).to(torch.float32),
+        used=int(counts.max()),
+    )
+    A, S, DX, B, DY = (x.to(torch.float32).contiguous() for x in (A, S, DX, B, DY))
+    return MapEntry(A, S, DX, B, DY, taps)
 
 
 class MapCache:
@@ -167,9 +312,7 @@ class MapCache:
 
     def exact(self, elevation: float) -> MapEntry:
         """The map at exactly ``elevation`` (rad), on the cache's device, not cached."""
-        entry = compute_entry(self.directions, self.valid, self.layout, elevation)
-        fields = (entry.A, entry.S, entry.DX, entry.B, entry.DY)
-        return MapEntry(*(t.to(self.device) for t in fields))
+        return compute_entry(self.directions, self.valid, self.layout, elevation).to(self.device)
 
     def get(self, index: int) -> MapEntry:
         """The cached map at grid elevation ``index * step``, computed on first use."""

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-from eyerl.render.maps import MapCache, MapEntry
+from eyerl.render.maps import TAP_ROW, AxisTaps, MapCache, MapEntry
 from eyerl.render.texture import EquirectTextures
 
 Backend = Literal["auto", "opencv", "torch"]
@@ -182,8 +182,73 @@ def _sample_opencv(
                     planes[c], Xv[j], Yv[j], cv2.INTER_LINEAR,
                     dst=out_np[b, j, c], borderMode=cv2.BORDER_REPLICATE,
                 )  # fmt: skip
+        _axis_taps_opencv(e.taps, shift[b], eps[b], planes, out_np[b])
     if out_np.dtype == np.uint8:
         np.multiply(out_np, np.float32(1 / 255), out=out.numpy())
+
+
+def _axis_taps_opencv(
+    taps: AxisTaps, s: float, eps: float, planes: np.ndarray, out: np.ndarray
+) -> None:
+    """Overwrite the anisotropic pixels of one gaze's (V, C, h, w) views with the weighted mean
+    of their taps along the major axis: one remap per channel over all of them."""
+    if taps.used < 2:
+        return
+    n = taps.used
+    shift = (taps.S.numpy() * np.float32(s) + taps.DX.numpy() * np.float32(eps))[None]
+    X = taps.A.numpy()[:n] + shift
+    Y = taps.B.numpy()[:n] + (taps.DY.numpy() * np.float32(eps))[None]
+    X, Y = X.reshape(-1, TAP_ROW), Y.reshape(-1, TAP_ROW)
+    weight = taps.weight.numpy()[:n]
+    v, c, h, w = out.shape
+    pj, pyx = np.divmod(taps.pixel.numpy(), h * w)
+    flat = out.reshape(v, c, h * w)
+    for ch in range(c):
+        vals = cv2.remap(planes[ch], X, Y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        mean = np.einsum("tk,tk->k", vals.reshape(n, -1).astype(np.float32), weight)
+        flat[pj, ch, pyx] = mean + 0.5 if out.dtype == np.uint8 else mean
+
+
+def _bilinear_torch(textures: EquirectTextures, X: Tensor, Y: Tensor) -> Tensor:
+    """Bilinear samples of the atlas seen as one tall image (Y includes the panorama's row
+    offset) at float32 coordinates X, Y of any shape S: (C, *S) float32, or float16 textures'
+    dtype; uint8 texels scaled to [0, 1]."""
+    c, n, ha, wa = textures.atlas.shape
+    shape = X.shape
+    if textures.atlas.dtype == torch.float32:
+        tall = textures.atlas.reshape(1, c, n * ha, wa)
+        grid = torch.stack(((X + 0.5) * (2 / wa) - 1, (Y + 0.5) * (2 / (n * ha)) - 1), -1)
+        views = F.grid_sample(
+            tall, grid.view(1, 1, -1, 2), align_corners=False, padding_mode="border"
+        )
+        return views.view(c, *shape)
+    x0f, y0f = torch.floor(X), torch.floor(Y)
+    fx, fy = X - x0f, Y - y0f
+    base = (y0f.long().clamp(0, n * ha - 2) * wa + x0f.long().clamp(0, wa - 2)).reshape(-1)
+    flat = textures.atlas.reshape(c, -1)
+
+    def tap(offset: int) -> Tensor:
+        return flat[:, base + offset].view(c, *shape).to(torch.float32)
+
+    top = tap(0) * (1 - fx) + tap(1) * fx
+    bottom = tap(wa) * (1 - fx) + tap(wa + 1) * fx
+    scale = 1 / 255 if textures.atlas.dtype == torch.uint8 else 1.0
+    return (top * (1 - fy) + bottom * fy) * scale
+
+
+def _padded_taps(entries: list[MapEntry]) -> tuple[Tensor, ...]:
+    """The entries' tap lists stacked to the longest: pixel (B, K), A, B, weight (B, T, K),
+    S, DX, DY (B, K). Shorter lists repeat their last pixel, which rewrites the same value."""
+    k_max = max(e.taps.pixel.shape[0] for e in entries)
+    fields: list[list[Tensor]] = [[] for _ in AxisTaps.FIELDS]
+    for e in entries:
+        t = e.taps
+        k = t.pixel.shape[0]
+        pick = None if k == k_max else torch.arange(k_max, device=t.pixel.device).clamp(max=k - 1)
+        for out, name in zip(fields, AxisTaps.FIELDS, strict=True):
+            x = getattr(t, name)
+            out.append(x if pick is None else x[..., pick])
+    return tuple(torch.stack(f) for f in fields)
 
 
 def _sample_torch(
@@ -197,33 +262,22 @@ def _sample_torch(
     dev = textures.device
     fields = ("A", "S", "DX", "B", "DY")
     A, S, DX, B, DY = (torch.stack([getattr(e, f) for e in entries]) for f in fields)
+    b, v, h, w = A.shape
     s = shift.to(dev, torch.float32).view(-1, 1, 1, 1)
     ep = eps.to(dev, torch.float32).view(-1, 1, 1, 1)
-    c, n, ha, wa = textures.atlas.shape
-    X = A + s * S + ep * DX
-    Y = B + ep * DY + index.to(dev, torch.float32).view(-1, 1, 1, 1) * ha  # row in the tall image
-    b, v, h, w = X.shape
-    if textures.atlas.dtype == torch.float32:
-        tall = textures.atlas.reshape(1, c, n * ha, wa)
-        grid = torch.stack(((X + 0.5) * (2 / wa) - 1, (Y + 0.5) * (2 / (n * ha)) - 1), -1)
-        views = F.grid_sample(
-            tall, grid.view(1, b * v * h, w, 2), align_corners=False, padding_mode="border"
-        )
-        out.copy_(views.view(c, b, v, h, w).permute(1, 2, 0, 3, 4))
-        return
-    x0f, y0f = torch.floor(X), torch.floor(Y)
-    fx, fy = (X - x0f).unsqueeze(2), (Y - y0f).unsqueeze(2)
-    base = y0f.long().clamp(0, n * ha - 2) * wa + x0f.long().clamp(0, wa - 2)  # (B, V, h, w)
-    flat = textures.atlas.reshape(c, -1)
-
-    def tap(offset: int) -> Tensor:
-        vals = flat[:, (base + offset).reshape(-1)]  # (C, B*V*h*w)
-        return vals.view(c, b, v, h, w).permute(1, 2, 0, 3, 4).to(torch.float32)
-
-    top = tap(0) * (1 - fx) + tap(1) * fx
-    bottom = tap(wa) * (1 - fx) + tap(wa + 1) * fx
-    scale = 1 / 255 if textures.atlas.dtype == torch.uint8 else 1.0
-    out.copy_((top * (1 - fy) + bottom * fy) * scale)
+    row = index.to(dev, torch.float32).view(-1, 1, 1, 1) * textures.atlas.shape[2]
+    views = _bilinear_torch(textures, A + s * S + ep * DX, B + ep * DY + row).view(
+        textures.channels, b, v * h * w
+    )
+    if max(e.taps.used for e in entries) > 1:
+        pixel, tA, tB, weight, tS, tDX, tDY = _padded_taps(entries)
+        s2, e2, r2 = s.view(-1, 1), ep.view(-1, 1), row.view(-1, 1)
+        vals = _bilinear_torch(
+            textures, tA + (s2 * tS + e2 * tDX)[:, None], tB + (e2 * tDY + r2)[:, None]
+        )  # (C, B, T, K)
+        mean = (vals * weight.to(vals.dtype)).sum(2)
+        views.scatter_(2, pixel.expand(textures.channels, -1, -1), mean.to(views.dtype))
+    out.copy_(views.view(textures.channels, b, v, h, w).permute(1, 2, 0, 3, 4))
 
 
 def as_numpy_image(view: Tensor) -> np.ndarray:

@@ -128,7 +128,9 @@ def test_axes_cube_face_in_each_direction(axes_cube, face):
 
 def test_axes_cube_upright(axes_cube):
     view = render(axes_cube, 0.0, 0.0, PinholeCamera(160, 64))[0].numpy() * 255
-    top, bottom = view[:, 1, 32], view[:, -2, 32]
+    # The last rows look at the white mark round the nadir (red ~220 in the supersampled
+    # truth, eyerl.render.reference); eight rows up the bottom face is cyan.
+    top, bottom = view[:, 1, 32], view[:, -8, 32]
     assert top[0] > 180 and top[1] < 100 and top[2] > 180, (
         f"top row shows {top.round()}, not magenta"
     )

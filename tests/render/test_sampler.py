@@ -17,7 +17,7 @@ from eyerl.render import (
     render_pyramid,
     sampler_for,
 )
-from eyerl.render.maps import compute_entry
+from eyerl.render.maps import compute_entry, equirect_uv
 from eyerl.render.texture import AtlasLayout
 
 deg = math.radians
@@ -94,7 +94,12 @@ def test_elevation_correction_matches_exact_maps():
         same = (exact.S == e.S) & (exact.B > e.B.min() - 1)
         x = e.A + float(eps[0]) * e.DX
         y = e.B + float(eps[0]) * e.DY
-        assert float((x - exact.A)[same].abs().max()) < 0.01, el_deg
+        # A column step spans cos(latitude) of a row step on the sphere: levels chosen by the
+        # footprint's minor axis put high-latitude pixels on levels up to 1 / cos(latitude)
+        # finer, so the x error is measured as an arc, in texels of the pixel's level.
+        _, vn, _, _ = equirect_uv(rays.directions[None], el)
+        arc = torch.cos(math.pi * (0.5 - vn)).to(torch.float32)
+        assert float(((x - exact.A) * arc)[same].abs().max()) < 0.01, el_deg
         assert float((y - exact.B)[same].abs().max()) < 0.01, el_deg
 
 
