@@ -11,6 +11,8 @@ Usage:
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl --resume
     python recipes/bcrl_train.py --preset paper --data DEMOS --init runs/avp --out runs/bcrl
     torchrun --nproc_per_node 2 recipes/bcrl_train.py --preset smoke --out runs/bcrl_ddp
+    torchrun --nnodes 2 --nproc-per-node 8 --node-rank R --master-addr HOST --master-port PORT \
+        recipes/bcrl_train.py --preset paper --data DEMOS --out RUN_DIR      # docs/scale.md
 
 Without ``--data`` a synthetic reach dataset on ``--background`` is written to RUN_DIR/data/train
 (deterministic in ``--synth.seed``), with held-out sets next to it (``heldout``: same scene, new
@@ -59,9 +61,12 @@ from eyerl.train.checkpoint import Progress, latest, rotation
 from eyerl.train.cli import preset_cli
 from eyerl.train.distributed import (
     DistContext,
+    RankLocal,
+    StatePart,
     assert_synchronised,
     broadcast_parameters,
     init_distributed,
+    save_checkpoint,
     shutdown_distributed,
 )
 from eyerl.train.loading import HandSpec, load_fort, save_hand_spec
@@ -235,10 +240,10 @@ def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
     its own hand module on the trainer's weights); the eye; the two learners; the collector."""
     fort = build_fort(cfg)
     broadcast_parameters(fort, ctx)
-    torch.manual_seed(cfg.seed + 1000 * ctx.rank)  # each rank samples its own actions
+    torch.manual_seed(ctx.seed(cfg.seed))  # each rank samples its own actions and episodes
     env = make_bcrl_env(
         data, fort, make_hand_module(fort), cfg.playback, batch_size=cfg.batch_size,
-        action_set=cfg.action_set, seed=cfg.seed + ctx.rank, device=cfg.device,
+        action_set=cfg.action_set, seed=ctx.seed(cfg.seed), device=cfg.device,
     )  # fmt: skip
     eye = make_eye_operator(fort, precomputed_features=True)
     actor = eye.get_policy_operator()
@@ -277,12 +282,17 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
     fort, collector, frames, iters = parts.fort, parts.collector, parts.frames, cfg.iterations
     eye_learner, hand_learner = parts.eye_learner, parts.hand_learner
 
-    # Checkpoints: everything needed to continue exactly (rank 0's streams under torchrun).
+    # Checkpoints: everything needed to continue exactly, on every rank: the shared state once,
+    # each rank's RNGs, env stream and the hand's replayed batches per rank.
     progress = Progress(iteration=0)
     learners = {"eye_learner": eye_learner} if eye_learner is not None else {}
+    per_rank = RankLocal(
+        ctx, env_rng=GeneratorState(parts.env.base_env.rng),
+        hand_replay=StatePart(hand_learner, ["replay"]),
+    )  # fmt: skip
     ckpt = make_checkpoint(
-        fort=fort, hand_learner=hand_learner, collector=collector,
-        env_rng=GeneratorState(parts.env.base_env.rng), progress=progress, **learners,
+        fort=fort, hand_learner=StatePart(hand_learner, ["replay"], exclude=True),
+        collector=collector, progress=progress, per_rank=per_rank, **learners,
     )  # fmt: skip
     rotate = rotation(cfg.out)
     if cfg.resume and rotate.latest() is not None:  # a baseline may not have started yet
@@ -311,8 +321,8 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
             assert logger is not None
             for key, value in metrics.items():
                 logger.log_scalar(key, value, step=it)
-            if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == iters:
-                rotate.save(ckpt, step=it + 1)
+        if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == iters:
+            save_checkpoint(rotate, ckpt, it + 1, ctx)  # every rank: each hands over its streams
         bar.set_postfix(
             reward=f"{metrics['hand_reward']:.3f}", in_view=f"{metrics['target_in_view']:.2f}",
             bc=f"{metrics['bc_loss']:.3f}", fps=f"{metrics['frames_per_s']:.0f}",

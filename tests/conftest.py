@@ -12,6 +12,16 @@ from eyerl.data import assets_dir, load_panorama
 TEST_DATA = Path(__file__).resolve().parent / "data"
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests marked ``cuda`` are skipped, not failed, where no GPU is present."""
+    if torch.cuda.is_available():
+        return
+    skip = pytest.mark.skip(reason="needs a CUDA GPU")
+    for item in items:
+        if item.get_closest_marker("cuda") is not None:
+            item.add_marker(skip)
+
+
 @pytest.fixture(scope="session")
 def panoramas_dir() -> Path:
     return assets_dir()

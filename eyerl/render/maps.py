@@ -47,14 +47,16 @@ class AxisTaps:
     multiple of ``TAP_ROW`` by repeating the last pixel; a map with none holds one identity row).
 
     Attributes:
-        pixel: (K,) int64 flat index into (V, h, w).
-        A, B: (MAX_TAPS, K) float32 atlas coordinates of each tap, as ``MapEntry.A`` / ``.B``.
+        pixel: (K,) int64 flat index into (V, h, w); view: (K,) int64, its view (pixel // (h w)).
+        A, B: (MAX_TAPS, K) float32 atlas coordinates of each tap, as ``MapEntry.A`` / ``.B``;
+            tap 0 is also the pixel's centre-map sample, so samplers take taps 1.. only.
         weight: (MAX_TAPS, K) float32, 1/n for a pixel's n taps, 0 for the unused ones.
         S, DX, DY: (K,) float32, the pixel's level width and elevation derivatives.
         used: taps the busiest pixel takes (rows of A, B and weight that carry any weight).
     """
 
     pixel: Int[Tensor, " K"]
+    view: Int[Tensor, " K"]
     A: Float[Tensor, "T K"]
     B: Float[Tensor, "T K"]
     weight: Float[Tensor, "T K"]
@@ -63,7 +65,7 @@ class AxisTaps:
     DY: Float[Tensor, " K"]
     used: int
 
-    FIELDS = ("pixel", "A", "B", "weight", "S", "DX", "DY")
+    FIELDS = ("pixel", "view", "A", "B", "weight", "S", "DX", "DY")
 
     def to(self, device: torch.device | str) -> AxisTaps:
         return dataclasses.replace(self, **{f: getattr(self, f).to(device) for f in self.FIELDS})
@@ -177,16 +179,22 @@ def level_and_taps(
     """Mip level k (half octaves) and tap count n for footprint extents in level-0 texels.
 
     The level resolves the minor extent (or major / MAX_TAPS where the taps could not cover the
-    major one); the n taps along the major axis are at most one level-k texel apart, so each
-    tap's own filter (the level's box) covers the gap to the next.
+    major one), ``LEVEL_BIAS`` half octaves finer than the footprint: a bilinear tap on a
+    box-filtered level blurs with a standard deviation of about half a texel, the footprint's
+    box with 0.29 of its width, so a level as coarse as the footprint would over-blur (measured
+    against the supersampled truth, tests/render/test_antialiasing.py). The n taps along the
+    major axis are at most (1 + TAP_SLACK) texels of the unbiased level apart.
     """
-    k = torch.round(2 * torch.log2(torch.maximum(minor, major / MAX_TAPS).clamp_min(1e-6)))
-    k = k.clamp(0, levels - 1)
-    texel = torch.exp2(k / 2)
+    ideal = 2 * torch.log2(torch.maximum(minor, major / MAX_TAPS).clamp_min(1e-6))
+    k = torch.round(ideal - LEVEL_BIAS).clamp(0, levels - 1)
+    texel = torch.exp2(torch.round(ideal).clamp(0, levels - 1) / 2)
     n = torch.ceil(major / texel - TAP_SLACK).clamp(1, MAX_TAPS)
     return k.long(), n.long()
 
 
+#: Levels are chosen this many half octaves finer than the footprint: a bilinear tap on a
+#: box-filtered level already blurs over more than one of its texels.
+LEVEL_BIAS = 1.0
 #: A pixel takes a second tap only once its major extent exceeds (1 + TAP_SLACK) level texels.
 TAP_SLACK = 0.25
 
@@ -262,8 +270,11 @@ def compute_entry(
     tu = at(un)[None] + span * at(cu)[None] / width
     tv = at(vn)[None] + span * at(cv)[None] / height
     tA, tB, _, _, _ = _atlas_xy(tu, tv, at(k)[None].expand_as(tu), layout)
+    # The centre map samples each anisotropic pixel's first tap: only taps 1.. are extra.
+    A.view(-1)[pixel], B.view(-1)[pixel] = tA[0], tB[0]
     taps = AxisTaps(
         pixel=pixel,
+        view=pixel // (directions.shape[1] * directions.shape[2]),
         A=tA.to(torch.float32).contiguous(),
         B=tB.to(torch.float32).contiguous(),
         weight=torch.where(t < cnt, 1 / cnt, torch.zeros_like(frac)).to(torch.float32),

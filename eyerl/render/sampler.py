@@ -196,17 +196,19 @@ def _axis_taps_opencv(
         return
     n = taps.used
     shift = (taps.S.numpy() * np.float32(s) + taps.DX.numpy() * np.float32(eps))[None]
-    X = taps.A.numpy()[:n] + shift
-    Y = taps.B.numpy()[:n] + (taps.DY.numpy() * np.float32(eps))[None]
+    X = taps.A.numpy()[1:n] + shift  # tap 0 is the centre map's sample, already in ``out``
+    Y = taps.B.numpy()[1:n] + (taps.DY.numpy() * np.float32(eps))[None]
     X, Y = X.reshape(-1, TAP_ROW), Y.reshape(-1, TAP_ROW)
     weight = taps.weight.numpy()[:n]
-    v, c, h, w = out.shape
-    pj, pyx = np.divmod(taps.pixel.numpy(), h * w)
-    flat = out.reshape(v, c, h * w)
+    c, h, w = out.shape[1:]
+    at = taps.pixel.numpy() + taps.view.numpy() * ((c - 1) * h * w)  # into out, channel 0
+    flat = out.reshape(-1)
     for ch in range(c):
+        here = at + ch * (h * w)
         vals = cv2.remap(planes[ch], X, Y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        mean = np.einsum("tk,tk->k", vals.reshape(n, -1).astype(np.float32), weight)
-        flat[pj, ch, pyx] = mean + 0.5 if out.dtype == np.uint8 else mean
+        extra = vals.reshape(n - 1, -1).astype(np.float32, copy=False)
+        mean = np.einsum("tk,tk->k", extra, weight[1:]) + flat[here] * weight[0]
+        flat[here] = mean + 0.5 if out.dtype == np.uint8 else mean
 
 
 def _bilinear_torch(textures: EquirectTextures, X: Tensor, Y: Tensor) -> Tensor:
@@ -237,18 +239,26 @@ def _bilinear_torch(textures: EquirectTextures, X: Tensor, Y: Tensor) -> Tensor:
 
 
 def _padded_taps(entries: list[MapEntry]) -> tuple[Tensor, ...]:
-    """The entries' tap lists stacked to the longest: pixel (B, K), A, B, weight (B, T, K),
-    S, DX, DY (B, K). Shorter lists repeat their last pixel, which rewrites the same value."""
-    k_max = max(e.taps.pixel.shape[0] for e in entries)
-    fields: list[list[Tensor]] = [[] for _ in AxisTaps.FIELDS]
+    """The entries' tap lists stacked to the longest, in ``AxisTaps.FIELDS`` order: pixel and
+    view (B, K), A, B, weight (B, T, K), S, DX, DY (B, K). Shorter lists repeat their last pixel, which rewrites the same value.
+
+    A batch holds few distinct elevations: each distinct entry is padded once, then the batch
+    is one gather per field (no per-gaze work on the device)."""
+    slots: dict[int, int] = {}
+    unique: list[AxisTaps] = []
     for e in entries:
-        t = e.taps
+        if slots.setdefault(id(e), len(unique)) == len(unique):
+            unique.append(e.taps)
+    k_max = max(t.pixel.shape[0] for t in unique)
+    fields: list[list[Tensor]] = [[] for _ in AxisTaps.FIELDS]
+    for t in unique:
         k = t.pixel.shape[0]
         pick = None if k == k_max else torch.arange(k_max, device=t.pixel.device).clamp(max=k - 1)
         for out, name in zip(fields, AxisTaps.FIELDS, strict=True):
             x = getattr(t, name)
             out.append(x if pick is None else x[..., pick])
-    return tuple(torch.stack(f) for f in fields)
+    inverse = torch.tensor([slots[id(e)] for e in entries], device=unique[0].pixel.device)
+    return tuple(torch.stack(f)[inverse] for f in fields)
 
 
 def _sample_torch(
@@ -270,13 +280,17 @@ def _sample_torch(
         textures.channels, b, v * h * w
     )
     if max(e.taps.used for e in entries) > 1:
-        pixel, tA, tB, weight, tS, tDX, tDY = _padded_taps(entries)
+        pixel, _, tA, tB, weight, tS, tDX, tDY = _padded_taps(entries)
         s2, e2, r2 = s.view(-1, 1), ep.view(-1, 1), row.view(-1, 1)
         vals = _bilinear_torch(
-            textures, tA + (s2 * tS + e2 * tDX)[:, None], tB + (e2 * tDY + r2)[:, None]
-        )  # (C, B, T, K)
-        mean = (vals * weight.to(vals.dtype)).sum(2)
-        views.scatter_(2, pixel.expand(textures.channels, -1, -1), mean.to(views.dtype))
+            textures,
+            tA[:, 1:] + (s2 * tS + e2 * tDX)[:, None],
+            tB[:, 1:] + (e2 * tDY + r2)[:, None],
+        )  # (C, B, T - 1, K): tap 0 is the centre map's sample, already in ``views``
+        index = pixel.expand(textures.channels, -1, -1)
+        weight = weight.to(vals.dtype)
+        mean = (vals * weight[:, 1:]).sum(2) + views.gather(2, index) * weight[:, 0]
+        views.scatter_(2, index, mean.to(views.dtype))
     out.copy_(views.view(textures.channels, b, v, h, w).permute(1, 2, 0, 3, 4))
 
 

@@ -9,6 +9,8 @@ from typing import Any
 import torch
 from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
 
+from eyerl.train.distributed import RankLocal
+
 
 class GeneratorState:
     """A ``torch.Generator`` as a checkpoint component (e.g. an environment's own RNG)."""
@@ -24,7 +26,12 @@ class GeneratorState:
 
 
 def make_checkpoint(**components: Any) -> Checkpoint:
-    """A checkpoint over the given components plus the process-global RNGs ("rng")."""
+    """A checkpoint over the given components plus the process-global RNGs ("rng").
+
+    With a :class:`eyerl.train.distributed.RankLocal` component the RNGs are saved in it, one
+    entry per rank, and not again here (rank 0's would overwrite the others' on load)."""
+    if any(isinstance(c, RankLocal) for c in components.values()):
+        return Checkpoint(**components)
     return Checkpoint(rng=GlobalRNGState(), **components)
 
 

@@ -1,5 +1,5 @@
 """The BC-RL recipe: smoke preset with its fixed-gaze baseline, exact resume, the evaluation
-interface, and a 2-process torchrun (gloo) run."""
+interface, and torchrun on 2 nodes (gloo, loopback) with an exact resume on every rank."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import dataclasses
 import json
 import os
 import shutil
+import socket
 import subprocess
 import sys
 
@@ -91,20 +92,90 @@ def test_eye_warmup_and_hand_replay_resume_exactly(tmp_path):
     assert torch.equal(fort_weights(straight), fort_weights(resumed))
 
 
-def test_torchrun_two_processes_gloo(tmp_path):
-    out = tmp_path / "ddp"
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-    cmd = [
-        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-        "--standalone", str(RECIPES / "bcrl_train.py"), "--preset", "smoke",
-        "--out", str(out),
-    ]  # fmt: skip
-    proc = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    assert (out / "checkpoints").is_dir() and (out / "fixed_gaze" / "checkpoints").is_dir()
-    # Rank 0 logs; frames per second counts both ranks' environments.
-    assert any(p.stem == "frames_per_s" for p in (out / "log").rglob("*.csv"))
-    assert len(list((out / "checkpoints").iterdir())) == 2
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def torchrun_two_nodes(recipe: str, *args: str, timeout: float = 240) -> None:
+    """Two launches of torchrun, one per "node", rendezvous on loopback, gloo over lo."""
+    port = free_port()
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "PYTHONUNBUFFERED": "1",
+        "GLOO_SOCKET_IFNAME": "lo",
+    }
+    procs = []
+    for rank in (0, 1):
+        cmd = [
+            sys.executable, "-m", "torch.distributed.run", "--nnodes", "2", "--nproc-per-node",
+            "1", "--node-rank", str(rank), "--master-addr", "127.0.0.1", "--master-port",
+            str(port), str(RECIPES / recipe), *args,
+        ]  # fmt: skip
+        out = subprocess.PIPE
+        procs.append(
+            subprocess.Popen(
+                cmd, env=env, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True
+            )
+        )
+    try:
+        logs = [p.communicate(timeout=timeout)[0] for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    for rank, (p, log) in enumerate(zip(procs, logs, strict=True)):
+        assert p.returncode == 0, f"node {rank}:\n{log[-4000:]}"
+
+
+class Captured:
+    """Reads one component's saved state out of a checkpoint."""
+
+    state: dict
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.state = state
+
+
+def rank_states(checkpoint) -> dict:
+    from torchrl.checkpoint import Checkpoint
+
+    captured = Captured()
+    Checkpoint(per_rank=captured).load(checkpoint, strict="ignore")
+    return captured.state
+
+
+def test_torchrun_two_nodes_gloo_resumes_exactly_on_every_rank(tmp_path):
+    # 2 nodes x 1 process on loopback. Interrupted after iteration 2 (and before the baseline),
+    # the resumed job ends with the same weights, and each rank's RNG and env streams where
+    # the uninterrupted job left them: rank 1's too, whose streams rank 0 saved.
+    smoke = ["--preset", "smoke", "--iterations", "4", "--checkpoint-every", "2"]
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    torchrun_two_nodes("bcrl_train.py", *smoke, "--out", str(straight))
+    assert (straight / "fixed_gaze" / "checkpoints").is_dir()
+    assert any(p.stem == "frames_per_s" for p in (straight / "log").rglob("*.csv"))
+    last = sorted((straight / "checkpoints").iterdir())[-1]
+    saved = rank_states(last)
+    assert int(saved["world_size"]) == 2
+    rng0, rng1 = (saved[f"rank{r}"]["rng"]["torch_cpu"] for r in (0, 1))
+    assert not torch.equal(rng0, rng1)  # each rank its own stream
+
+    shutil.copytree(straight, resumed)
+    shutil.rmtree(resumed / "checkpoints" / last.name)
+    shutil.rmtree(resumed / "fixed_gaze")
+    torchrun_two_nodes("bcrl_train.py", *smoke, "--out", str(resumed), "--resume")
+    assert torch.equal(fort_weights(straight), fort_weights(resumed))
+    assert torch.equal(fort_weights(straight / "fixed_gaze"), fort_weights(resumed / "fixed_gaze"))
+    again = rank_states(sorted((resumed / "checkpoints").iterdir())[-1])
+    for rank in ("rank0", "rank1"):
+        assert torch.equal(again[rank]["rng"]["torch_cpu"], saved[rank]["rng"]["torch_cpu"])
+        assert torch.equal(again[rank]["env_rng"]["state"], saved[rank]["env_rng"]["state"])
 
 
 def test_bcrl_smoke_checkpoint_drives_eye_and_arm_on_fakes(tmp_path, monkeypatch):

@@ -78,6 +78,13 @@ def test_uint8_and_float_scales(jordan_pond_small):
     torch.testing.assert_close(vf, v8 * 255 * 4.0, atol=1e-3, rtol=1e-5)
 
 
+def tap_counts(entry) -> torch.Tensor:
+    """(V, h, w) taps each pixel of a map entry averages."""
+    counts = torch.ones(entry.A.numel())
+    counts[entry.taps.pixel] = (1 / entry.taps.weight[0]).round()
+    return counts.view_as(entry.A)
+
+
 def test_elevation_correction_matches_exact_maps():
     cam = PinholeCamera(40, 64)
     rays = cam.rays()
@@ -90,17 +97,22 @@ def test_elevation_correction_matches_exact_maps():
         bins, eps = cache.split(torch.tensor([el]))
         e = cache.get(bins[0])
         exact = compute_entry(rays.directions[None], rays.valid[None], layout, el)
-        # Compare where both pick the same mip level (the level can flip at a boundary).
+        # Compare where both pick the same mip level and tap count (either can flip at a
+        # boundary; the centre map samples an anisotropic pixel's first tap).
         same = (exact.S == e.S) & (exact.B > e.B.min() - 1)
+        same &= tap_counts(exact) == tap_counts(e)
         x = e.A + float(eps[0]) * e.DX
         y = e.B + float(eps[0]) * e.DY
         # A column step spans cos(latitude) of a row step on the sphere: levels chosen by the
         # footprint's minor axis put high-latitude pixels on levels up to 1 / cos(latitude)
-        # finer, so the x error is measured as an arc, in texels of the pixel's level.
+        # finer, so the x error is measured as an arc, in texels of the pixel's level. The
+        # bound is 0.03 texels: levels sit half an octave finer than the footprint (maps.
+        # LEVEL_BIAS, so texels are sqrt(2) smaller), and a first tap off the pixel's centre
+        # is corrected with the centre's derivative.
         _, vn, _, _ = equirect_uv(rays.directions[None], el)
         arc = torch.cos(math.pi * (0.5 - vn)).to(torch.float32)
-        assert float(((x - exact.A) * arc)[same].abs().max()) < 0.01, el_deg
-        assert float((y - exact.B)[same].abs().max()) < 0.01, el_deg
+        assert float(((x - exact.A) * arc)[same].abs().max()) < 0.03, el_deg
+        assert float((y - exact.B)[same].abs().max()) < 0.03, el_deg
 
 
 def test_wide_view_of_fine_stripes_is_anti_aliased():
