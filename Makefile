@@ -11,7 +11,7 @@ TORCH  ?= torch==2.13.0
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.eyerl-installed
 
-.PHONY: demo test lint pytest bench clean
+.PHONY: demo test lint pytest bench gpu-check clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,10 @@ test: lint pytest
 
 bench: $(STAMP)
 	$(PY) benchmarks/render.py
+
+# The prepared GPU check (issue #18): at most 8 minutes on one GPU, results in outputs/gpu_check.
+gpu-check: $(STAMP)
+	$(PY) benchmarks/gpu_check.py --out outputs/gpu_check
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache .mypy_cache .ruff_cache
