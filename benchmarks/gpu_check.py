@@ -449,30 +449,41 @@ def bcrl_training(check: Check, budget: float) -> dict[str, Any]:
 # (e) ------------------------------------------------------------------------------------------
 
 
-def latency(check: Check, budget: float) -> dict[str, Any]:
-    """One eye + hand step (step mode: the backbone over the L crops, cached history, both
-    streams) at B = 1 in inference mode, as benchmarks/policy.py and deployment run it."""
-    from tensordict import TensorDict
-
+def random_model(name: str, device: torch.device):
+    """FoRT preset ``name`` with random backbone weights (nothing to download), seeded."""
     from eyerl.models import PRESETS
 
-    dev = torch.device(check.cfg.device)
-    name = "tiny" if check.cfg.quick else "paper"
     model = PRESETS[name]
     model = dataclasses.replace(
         model, backbone=dataclasses.replace(model.backbone, pretrained=False)
     )
     torch.manual_seed(0)
-    fort = model.setup().to(dev).eval()
-    lv, r = model.pyramid.levels, model.pyramid.resolution
-    obs = TensorDict(
-        pyramid=torch.rand(1, lv, 3, r, r),
-        gaze=torch.nn.functional.normalize(torch.randn(1, 3), dim=-1),
-        proprio=torch.randn(1, 7),
-        target_view=torch.rand(1, 3, r, r),
-        is_init=torch.zeros(1, 1, dtype=torch.bool),
-        batch_size=[1],
-    ).to(dev)
+    return model.setup().to(device)
+
+
+def random_observations(fort, lead: tuple[int, ...], device: torch.device):
+    """Random observations shaped like EyeGym's, with leading dims ``lead`` ((B,) or (B, T))."""
+    from tensordict import TensorDict
+
+    lv, r = fort.config.pyramid.levels, fort.config.pyramid.resolution
+    gen = torch.Generator().manual_seed(0)
+    return TensorDict(
+        pyramid=torch.rand(*lead, lv, 3, r, r, generator=gen),
+        gaze=torch.nn.functional.normalize(torch.randn(*lead, 3, generator=gen), dim=-1),
+        proprio=torch.randn(*lead, 7, generator=gen),
+        target_view=torch.rand(*lead, 3, r, r, generator=gen),
+        is_init=torch.zeros(*lead, 1, dtype=torch.bool),
+        batch_size=list(lead),
+    ).to(device)
+
+
+def latency(check: Check, budget: float) -> dict[str, Any]:
+    """One eye + hand step (step mode: the backbone over the L crops, cached history, both
+    streams) at B = 1 in inference mode, as benchmarks/policy.py and deployment run it."""
+    dev = torch.device(check.cfg.device)
+    name = "tiny" if check.cfg.quick else "paper"
+    fort = random_model(name, dev).eval()
+    obs = random_observations(fort, (1,), dev)
     with torch.inference_mode():
         state = fort.step(obs, None)[1]
 
@@ -508,20 +519,14 @@ def _collector_frames_per_s(env, policy, frames: int, check: Check, **options: A
 
 
 def compilation(check: Check, budget: float) -> dict[str, Any]:
-    from tensordict import TensorDict
-
     from eyerl.data import assets_dir
     from eyerl.envs import make_search_env
-    from eyerl.models import PRESETS, make_eye_operator
+    from eyerl.models import make_eye_operator
 
     dev = torch.device(check.cfg.device)
     quick = check.cfg.quick
-    model = PRESETS["tiny" if quick else "paper"]
-    model = dataclasses.replace(
-        model, backbone=dataclasses.replace(model.backbone, pretrained=False)
-    )
-    torch.manual_seed(0)
-    fort = model.setup().to(dev)
+    fort = random_model("tiny" if quick else "paper", dev)
+    model = fort.config
     b, t = (2, 4) if quick else (256, 8)
     env = make_search_env(
         [assets_dir() / "jordan_pond_4096x2048.jpg"], batch_size=b, device=dev,
@@ -547,29 +552,20 @@ def compilation(check: Check, budget: float) -> dict[str, Any]:
 
     # The update's cost: a sequence-mode forward + backward of eye and hand on cached features.
     bt = (2, 4) if quick else (16, 16)
-    lv, r = model.pyramid.levels, model.pyramid.resolution
-    gen = torch.Generator().manual_seed(0)
-    obs = TensorDict(
-        pyramid=torch.rand(*bt, lv, 3, r, r, generator=gen),
-        gaze=torch.nn.functional.normalize(torch.randn(*bt, 3, generator=gen), dim=-1),
-        proprio=torch.randn(*bt, 7, generator=gen),
-        target_view=torch.rand(*bt, 3, r, r, generator=gen),
-        is_init=torch.zeros(*bt, 1, dtype=torch.bool),
-        batch_size=list(bt),
-    ).to(dev)
+    obs = random_observations(fort, bt, dev)
     with torch.no_grad():
         obs["pyramid_features"] = fort.pyramid_features(obs["pyramid"].flatten(0, 1)).unflatten(
             0, bt
         )
     fort.train()
 
-    def train_step(forward: Callable[[TensorDict], dict[str, torch.Tensor]]) -> None:
+    def train_step(forward: Callable[[Any], dict[str, torch.Tensor]]) -> None:
         result = forward(obs)
         loss = result["logits"].logsumexp(-1).mean() + result["state_value"].square().mean()
         (loss + result["hand_chunk"].square().mean()).backward()
         fort.zero_grad(set_to_none=True)
 
-    steps: dict[str, Callable[[TensorDict], dict[str, torch.Tensor]]] = {"off": fort.sequence}
+    steps: dict[str, Callable[[Any], dict[str, torch.Tensor]]] = {"off": fort.sequence}
     if dev.type == "cuda":
         steps["torch.compile"] = torch.compile(fort.sequence)
     out["update_step_ms"] = {}

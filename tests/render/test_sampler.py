@@ -18,6 +18,7 @@ from eyerl.render import (
     sampler_for,
 )
 from eyerl.render.maps import compute_entry, equirect_uv
+from eyerl.render.reference import bilinear_view, supersampled_view
 from eyerl.render.texture import AtlasLayout
 
 deg = math.radians
@@ -117,12 +118,18 @@ def test_elevation_correction_matches_exact_maps():
 
 def test_wide_view_of_fine_stripes_is_anti_aliased():
     # 1-pixel vertical stripes: sampled without prefiltering, a wide view would alias into
-    # coarse bands; through the mip pyramid it becomes the stripes' mean grey.
+    # coarse bands; through the mip pyramid it becomes the stripes' mean grey, keeping no more
+    # stripe contrast than the box-filtered truth does (some survives at the view's edges,
+    # where a pinhole's pixels cover less of the sphere).
     h, w = 512, 1024
     stripes = (torch.arange(w) % 2).to(torch.uint8).mul(255).expand(3, h, w).contiguous()
-    view = render(stripes, 0.0, 0.0, PinholeCamera(120, 64))[0]
+    cam = PinholeCamera(120, 64)
+    view = render(stripes, 0.0, 0.0, cam)[0]
+    truth = supersampled_view(stripes, 0.0, 0.0, cam)
+    plain = bilinear_view(stripes, 0.0, 0.0, cam)
     assert abs(float(view.mean()) - 0.5) < 0.02
-    assert float(view.std()) < 0.03
+    assert float(view.std()) < float(truth.std()) + 0.005  # truth 0.05; bilinear 0.29
+    assert (view - truth).abs().mean() < (plain - truth).abs().mean() / 4
 
 
 def test_magnified_view_keeps_full_resolution(jordan_pond):
