@@ -116,7 +116,8 @@ class Check:
             t0 = time.monotonic()
             self.section_deadline = t0 + budget
             try:
-                record.update(fn(self, budget))
+                with alarm(budget + 5):  # a stuck call (a long compile) is stopped too
+                    record.update(fn(self, budget))
                 record["status"] = record.get("status", "ok")
             except TimeUp:
                 record["status"] = "stopped: time limit"
@@ -135,6 +136,22 @@ class Check:
         tmp.write_text(json.dumps(self.results, indent=2, default=str))
         tmp.replace(self.cfg.out / "results.json")
         (self.cfg.out / "results.md").write_text(markdown(self.results))
+
+
+@contextlib.contextmanager
+def alarm(seconds: float) -> Iterator[None]:
+    """Raise TimeUp in this (main) thread after ``seconds``, wherever Python is running."""
+
+    def ring(signum: int, frame: Any) -> None:
+        raise TimeUp
+
+    previous = signal.signal(signal.SIGALRM, ring)
+    signal.setitimer(signal.ITIMER_REAL, max(seconds, 0.1))
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def log(message: str) -> None:
@@ -179,12 +196,15 @@ def run_process(
             cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}, start_new_session=True,
         )  # fmt: skip
+        rc: int | None = None
         try:
-            rc: int | None = proc.wait(timeout=max(1.0, check.left()))
+            rc = proc.wait(timeout=max(1.0, check.left()))
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
             rc = None
+        finally:  # also on an alarm or an interrupt: the child's whole group goes
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
     return rc, log_path.read_text()
 
 
@@ -272,7 +292,8 @@ def rendering(check: Check, budget: float) -> dict[str, Any]:
     for k in range(round(-step / cache.step) - 1, round(step / cache.step) + 2):
         check.check_time()
         cache.get(k)  # the per-elevation maps a long rollout would have filled
-    sampler._caches[(textures[torch.float16].layout, dev)] = cache  # same layout, same device
+    half = textures[torch.float16]
+    sampler._caches[(half.layout, half.device)] = cache  # the same maps serve both dtypes
     out["prepare_s"] = round(time.perf_counter() - t0, 2)
     pano_f = (pano.float() / 255)[None].to(dev)
     rays_f = rays.directions.float().to(dev)
