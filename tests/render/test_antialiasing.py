@@ -30,6 +30,8 @@ GAZES = [
     ("down-narrow", 30.0, -43.0, 53.0, 145, True),
     ("wide-level", 100.0, 0.0, 90.0, 128, True),
     ("wide-down", 100.0, -60.0, 90.0, 128, True),
+    # Barely minified (1.2 texels per pixel): where a coarser level would over-blur.
+    ("barely-minified", 100.0, -20.0, 40.0, 96, False),
 ]
 
 
