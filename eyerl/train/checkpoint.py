@@ -22,6 +22,7 @@ from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
 
 from eyerl.errors import UsageError
 from eyerl.io import write_bytes
+from eyerl.train.distributed import DistContext, RankLocal
 
 FILE_MANIFEST = "eyerl_files.json"
 
@@ -44,7 +45,12 @@ class GeneratorState:
 
 
 def make_checkpoint(**components: Any) -> Checkpoint:
-    """A checkpoint over the given components plus the process-global RNGs ("rng")."""
+    """A checkpoint over the given components plus the process-global RNGs ("rng").
+
+    With a :class:`eyerl.train.distributed.RankLocal` component the RNGs are saved in it, one
+    entry per rank, and not again here (rank 0's would overwrite the others' on load)."""
+    if any(isinstance(c, RankLocal) for c in components.values()):
+        return Checkpoint(**components)
     return Checkpoint(rng=GlobalRNGState(), **components)
 
 
@@ -65,14 +71,25 @@ def _payload_files(checkpoint: Path) -> list[Path]:
     return sorted(p for p in checkpoint.rglob("*") if p.is_file() and p.name != FILE_MANIFEST)
 
 
-def save_checkpoint(rotate: CheckpointRotation, checkpoint: Checkpoint, step: int) -> Path:
-    """Save a rotated checkpoint at ``step`` with its file manifest; returns its path."""
-    path = Path(rotate.save(checkpoint, step=step))
-    files = {
-        f.relative_to(path).as_posix(): {"bytes": f.stat().st_size, "sha256": _digest(f)}
-        for f in _payload_files(path)
-    }
-    write_bytes(path / FILE_MANIFEST, json.dumps({"files": files}, indent=1).encode())
+def save_checkpoint(
+    rotate: CheckpointRotation, checkpoint: Checkpoint, step: int, ctx: DistContext | None = None
+) -> Path | None:
+    """Save a rotated checkpoint at ``step`` with its file manifest; returns its path (None on
+    ranks other than 0). Under DDP (``ctx``) every rank calls it: the :class:`RankLocal`
+    components gather every rank's streams, rank 0 writes, and all ranks wait for it."""
+    for component in checkpoint.components.values():
+        if isinstance(component, RankLocal):
+            component.gather()  # a collective: every rank takes part
+    path = None
+    if ctx is None or ctx.is_main:
+        path = Path(rotate.save(checkpoint, step=step))
+        files = {
+            f.relative_to(path).as_posix(): {"bytes": f.stat().st_size, "sha256": _digest(f)}
+            for f in _payload_files(path)
+        }
+        write_bytes(path / FILE_MANIFEST, json.dumps({"files": files}, indent=1).encode())
+    if ctx is not None:
+        ctx.barrier()
     return path
 
 
