@@ -321,7 +321,8 @@ class Curve:
         state = torch.random.get_rng_state()  # sampled actions must not shift training's stream
         value = self._exact(policy)
         torch.random.set_rng_state(state)
-        self.points.append([float(frames), value])
+        # A resumed run measures again from its checkpoint on: drop the points it had made later.
+        self.points = [p for p in self.points if p[0] < frames] + [[float(frames), value]]
         obj = {
             "points": self.points,
             "random_walk": self.random_walk,
