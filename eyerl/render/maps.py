@@ -204,10 +204,10 @@ def _atlas_xy(
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Atlas coordinates (A, B) of normalised equirect points at levels k, the level widths
     and heights, and whether the row was clamped at a pole."""
-    lw = torch.tensor([lv.width for lv in layout.levels], dtype=torch.float64)[k]
-    lh = torch.tensor([lv.height for lv in layout.levels], dtype=torch.float64)[k]
-    lx = torch.tensor([lv.x0 for lv in layout.levels], dtype=torch.float64)[k]
-    ly = torch.tensor([lv.y0 for lv in layout.levels], dtype=torch.float64)[k]
+    table = torch.tensor(
+        [(lv.width, lv.height, lv.x0, lv.y0) for lv in layout.levels], dtype=torch.float64
+    )
+    lw, lh, lx, ly = table.index_select(0, k.reshape(-1)).view(*k.shape, 4).unbind(-1)
     m = layout.margin
     y = vn * lh - 0.5
     clipped = (y < -0.5) | (y > lh - 0.5)
@@ -266,10 +266,13 @@ def compute_entry(
     t = torch.arange(MAX_TAPS, dtype=torch.float64)[:, None]
     cnt = counts.to(torch.float64)[None]
     frac = torch.where(t < cnt, (t + 0.5) / cnt - 0.5, torch.zeros_like(t * cnt))
-    span = at(major)[None] * frac  # (T, K) level-0 texels along the major axis
+    used = int(counts.max())
+    span = at(major)[None] * frac[:used]  # (used, K) level-0 texels along the major axis
     tu = at(un)[None] + span * at(cu)[None] / width
     tv = at(vn)[None] + span * at(cv)[None] / height
     tA, tB, _, _, _ = _atlas_xy(tu, tv, at(k)[None].expand_as(tu), layout)
+    # Rows past the busiest pixel's taps carry no weight anywhere: copies of tap 0.
+    tA, tB = (torch.cat((x, x[:1].expand(MAX_TAPS - used, -1))) for x in (tA, tB))
     # The centre map samples each anisotropic pixel's first tap: only taps 1.. are extra.
     A.view(-1)[pixel], B.view(-1)[pixel] = tA[0], tB[0]
     taps = AxisTaps(
@@ -281,7 +284,7 @@ def compute_entry(
         S=at(S).to(torch.float32),
         DX=at(DX).to(torch.float32),
         DY=at(DY).to(torch.float32),
-        used=int(counts.max()),
+        used=used,
     )
     A, S, DX, B, DY = (x.to(torch.float32).contiguous() for x in (A, S, DX, B, DY))
     return MapEntry(A, S, DX, B, DY, taps)
