@@ -7,6 +7,8 @@
     eyerl dataset info DIR
     eyerl dataset import-eyerobot SRC OUT
     eyerl dataset import-raw OUT --videos A.mp4 --logs A.csv
+    eyerl dataset export-lerobot SRC --out DST [--task TEXT]   # LeRobot v3.0
+    eyerl dataset import-lerobot SRC --out DST [--video-key K] [--state-key K]
     eyerl dataset synth --background PANO_OR_VIDEO --task reach --episodes N --seed S --out DIR
     eyerl view [--panorama PATH] [--data DATASET_DIR] [--checkpoint RUN_DIR] [--port N] [--host ADDR]
 
@@ -25,6 +27,9 @@ import tyro
 
 from eyerl.data.demos import DemoDataset, check_dataset
 from eyerl.data.importers import ImportConfig, import_eyerobot, import_raw
+from eyerl.data.lerobot import STATE_KEY
+from eyerl.data.lerobot_demos import import_lerobot
+from eyerl.data.lerobot_export import ExportConfig, export_lerobot
 from eyerl.data.panoramas import PanoramaError, load_panorama
 from eyerl.data.stats import Parameterization
 from eyerl.data.sync import WiggleSync
@@ -204,6 +209,50 @@ class ImportRawCommand:
 
 
 @dataclass(frozen=True)
+class ExportLeRobotCommand:
+    """Write a demo dataset as a LeRobot v3.0 dataset (equirect video, UR5e state and action)."""
+
+    src: tyro.conf.Positional[Path]
+    """The eyerl dataset folder."""
+    out: Path
+    """The LeRobot dataset folder to create."""
+    task: str = ExportConfig().task
+    """The task string (language instruction) of every episode."""
+    crf: int = ExportConfig().crf
+    """x264 quality of the re-encoded video (0 lossless ... 51)."""
+    overwrite: bool = False
+    """Replace an existing dataset at OUT."""
+
+    def run(self) -> Path:
+        cfg = ExportConfig(task=self.task, crf=self.crf, overwrite=self.overwrite)
+        return export_lerobot(self.src, self.out, cfg)
+
+
+@dataclass(frozen=True)
+class ImportLeRobotCommand:
+    """Import a LeRobot v3.0 (or v2.1) dataset with an equirect video feature."""
+
+    src: tyro.conf.Positional[Path]
+    """The LeRobot dataset folder (meta/info.json, data/, videos/)."""
+    out: Path
+    """The eyerl dataset folder to create."""
+    video_key: str | None = None
+    """The equirect video feature (default: the one 2:1 video feature)."""
+    state_key: str = STATE_KEY
+    """The float feature holding the 6 UR joints (rad) and the gripper (0..1)."""
+    crf: int = 18
+    """x264 quality of the per-episode videos."""
+    overwrite: bool = False
+    """Replace an existing dataset at OUT."""
+
+    def run(self) -> Path:
+        return import_lerobot(
+            self.src, self.out, video_key=self.video_key, state_key=self.state_key,
+            crf=self.crf, overwrite=self.overwrite,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
 class SynthCommand:
     """Write a synthetic reaching dataset from a real panorama or 360 video."""
 
@@ -242,9 +291,11 @@ DatasetCommand = Annotated[
         Annotated[ImportEyeRobotCommand, tyro.conf.subcommand("import-eyerobot")],
         Annotated[ImportRawCommand, tyro.conf.subcommand("import-raw")],
         Annotated[SynthCommand, tyro.conf.subcommand("synth")],
+        Annotated[ExportLeRobotCommand, tyro.conf.subcommand("export-lerobot")],
+        Annotated[ImportLeRobotCommand, tyro.conf.subcommand("import-lerobot")],
     ],
     tyro.conf.subcommand(
-        "dataset", description="Demo datasets: validate, inspect, import, synthesise."
+        "dataset", description="Demo datasets: validate, inspect, import, export, synthesise."
     ),
 ]
 

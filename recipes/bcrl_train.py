@@ -10,6 +10,7 @@ Usage:
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl          # + fixed-gaze baseline
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl --resume
     python recipes/bcrl_train.py --preset paper --data DEMOS --init runs/avp --out runs/bcrl
+    python recipes/bcrl_train.py --preset smoke --data lerobot:LEROBOT_DIR --out runs/bcrl_lr
     torchrun --nproc_per_node 2 recipes/bcrl_train.py --preset smoke --out runs/bcrl_ddp
 
 Without ``--data`` a synthetic reach dataset on ``--background`` is written to RUN_DIR/data/train
@@ -40,6 +41,7 @@ from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
 from eyerl.data import SynthConfig, assets_dir, write_synth_dataset
+from eyerl.data.lerobot_demos import open_demos
 from eyerl.envs import ACTION_SETS
 from eyerl.eval.video import write_bcrl_rollout
 from eyerl.models import PRESETS as MODELS
@@ -79,7 +81,8 @@ class BCRLConfig:
     out: Path = Path("runs/bcrl")
     """Run directory."""
     data: Path | None = None
-    """Demo dataset; None synthesises one into RUN_DIR/data/train (see ``synth``)."""
+    """Demo dataset; None synthesises one into RUN_DIR/data/train (see ``synth``). A LeRobot v3
+    dataset is read in place as ``lerobot:PATH`` (with playback frames "distinct")."""
     background: Path = assets_dir() / "jordan_pond_4096x2048.jpg"
     """Panorama (or 360 video) the synthetic demos are played on."""
     synth: SynthConfig = SynthConfig(
@@ -237,7 +240,7 @@ def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
     broadcast_parameters(fort, ctx)
     torch.manual_seed(cfg.seed + 1000 * ctx.rank)  # each rank samples its own actions
     env = make_bcrl_env(
-        data, fort, make_hand_module(fort), cfg.playback, batch_size=cfg.batch_size,
+        open_demos(data), fort, make_hand_module(fort), cfg.playback, batch_size=cfg.batch_size,
         action_set=cfg.action_set, seed=cfg.seed + ctx.rank, device=cfg.device,
     )  # fmt: skip
     eye = make_eye_operator(fort, precomputed_features=True)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import zipfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from eyerl.data.stats import ChunkCodec, DemoStats, Parameterization
-from eyerl.data.video import DatasetError, count_frames, probe_video
+from eyerl.data.video import DatasetError, count_frames, iter_frames, probe_video
 from eyerl.kinematics.urdf import JOINT_NAMES, UR5E
 
 FORMAT = "eyerl.demos"
@@ -347,6 +348,11 @@ class DemoDataset:
 
     def video_path(self, i: int) -> Path:
         return self.root / self.meta.episodes[i].video
+
+    def episode_frames(self, i: int, size: tuple[int, int] | None = None) -> Iterator[np.ndarray]:
+        """Every frame of episode ``i`` in order, (H, W, 3) uint8 RGB resized to ``size``
+        (width, height). Datasets whose episodes share video files override it."""
+        return iter_frames(self.video_path(i), size=size)
 
     @property
     def frame_counts(self) -> list[int]:

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from eyerl.data.demos import DemoDataset
 from eyerl.data.frames import FrameSource, frame_atlas
-from eyerl.data.video import DatasetError, iter_frames
+from eyerl.data.video import DatasetError
 from eyerl.render.texture import EquirectTextures
 
 
@@ -44,7 +44,7 @@ class DistinctFrames(FrameSource):
         index: list[int] = []
         for e in range(len(dataset)):
             n = 0
-            for rgb in iter_frames(dataset.video_path(e), size=self.size):
+            for rgb in dataset.episode_frames(e, self.size):
                 key = hashlib.blake2b(rgb.tobytes(), digest_size=16).digest()
                 if key not in seen:
                     seen[key] = len(atlases)
@@ -53,7 +53,7 @@ class DistinctFrames(FrameSource):
                 n += 1
             if n != self.frame_counts[e]:
                 raise DatasetError(
-                    f"{dataset.video_path(e)}: decoded {n} frames, the table has "
+                    f"{dataset.root}: episode {e} decoded {n} frames, the table has "
                     f"{self.frame_counts[e]} rows"
                 )
         atlas = torch.from_numpy(np.stack(atlases, axis=1)).to(device)

@@ -30,6 +30,7 @@ from eyerl.data.demos import (
     EpisodeTable,
     check_dataset,
 )
+from eyerl.data.staging import fresh_dir
 from eyerl.data.stats import DemoStats, Parameterization
 from eyerl.data.video import DatasetError, VideoInfo, VideoWriter, count_frames, probe_video
 
@@ -72,7 +73,7 @@ class DatasetWriter:
         self.parameterization: Parameterization = parameterization
         self.description = description
         self.crf = crf
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.tmp-", dir=self.out.parent))
+        self.tmp = fresh_dir(self.out.parent, f".{self.out.name}.tmp-")  # the umask's permissions
         self._episodes: list[EpisodeMeta] = []
         self._tables: list[EpisodeTable] = []
         self._done = False
