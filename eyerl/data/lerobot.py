@@ -133,6 +133,7 @@ class LeRobotData:
     def equirect_key(self, key: str | None = None) -> str:
         """The video feature holding the equirect (2:1) frames: ``key`` checked, or the one
         2:1 video feature (``observation.images.equirect`` first)."""
+
         def is_equirect(k: str) -> bool:
             shape = self.features[k].get("shape", ())
             return len(shape) == 3 and shape[1] == 2 * shape[0]
@@ -170,7 +171,9 @@ class LeRobotData:
             )
         values = np.asarray(self.columns[key], np.float64).reshape(len(self.columns[key]), -1)
         if width is not None and values.shape[1] != width:
-            raise DatasetError(f"{where}: feature {key!r} has {values.shape[1]} values, needs {width}")
+            raise DatasetError(
+                f"{where}: feature {key!r} has {values.shape[1]} values, needs {width}"
+            )
         return values
 
     def names(self, key: str) -> list[str] | None:
@@ -305,7 +308,9 @@ def _data_files(root: Path, info: dict[str, Any], rows: list[dict[str, Any]]) ->
     return files
 
 
-def _video_of(root: Path, info: dict[str, Any], row: dict[str, Any], key: str) -> tuple[Path, float]:
+def _video_of(
+    root: Path, info: dict[str, Any], row: dict[str, Any], key: str
+) -> tuple[Path, float]:
     ep = int(row["episode_index"])
     if info["codebase_version"] == "v2.1":
         chunk = ep // int(info.get("chunks_size", 1000))
@@ -355,7 +360,9 @@ def open_lerobot(root: str | Path) -> LeRobotData:
             raise DatasetError(f"{r['_file']}: episode {ep} is empty")
         rows_e = slice(int(where[0]), int(where[-1]) + 1)
         if not np.array_equal(cols["frame_index"][rows_e], np.arange(length)):
-            raise DatasetError(f"{root / 'data'}: episode {ep}'s frame_index is not 0..{length - 1}")
+            raise DatasetError(
+                f"{root / 'data'}: episode {ep}'s frame_index is not 0..{length - 1}"
+            )
         if length > 1 and not (np.diff(cols["timestamp"][rows_e]) > 0).all():
             raise DatasetError(f"{root / 'data'}: episode {ep}'s timestamps do not increase")
         tasks = r.get("tasks") or ()

@@ -197,7 +197,7 @@ def import_lerobot(
     video_key: str | None = None,
     state_key: str = lr.STATE_KEY,
     config: ImportConfig | None = None,
-    crf: int = 18,
+    crf: int = 15,
     overwrite: bool = False,
 ) -> Path:
     """Write the LeRobot dataset ``src`` as an eyerl dataset at ``out`` (frames re-encoded,
@@ -211,5 +211,7 @@ def import_lerobot(
         description=f"imported from the LeRobot dataset at {Path(src).resolve()}",
     ) as writer:  # fmt: skip
         for i, table in enumerate(demos.episodes):
-            writer.add_episode(table, frames=_counted(demos.episode_frames(i), bar), name=m.episodes[i].name)
+            writer.add_episode(
+                table, frames=_counted(demos.episode_frames(i), bar), name=m.episodes[i].name
+            )
     return Path(out)

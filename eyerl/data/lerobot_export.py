@@ -52,13 +52,14 @@ class ExportConfig:
 
     Args:
         task: the task string of every episode (LeRobot's language instruction).
-        crf: x264 quality of the re-encoded video (0 lossless ... 51; 18 visually lossless).
+        crf: x264 quality of the re-encoded video (0 lossless ... 51; 15 keeps an export and
+            re-import of a lossy source above 35 dB PSNR).
         video_file_mb: start a new video file once one is larger (MB; LeRobot's default 200).
         overwrite: replace an existing dataset at the output (once the new one is complete).
     """
 
     task: str = "reach for the target"
-    crf: int = 18
+    crf: int = 15
     video_file_mb: float = VIDEO_FILE_MB
     overwrite: bool = False
 
@@ -364,7 +365,9 @@ def _check_export(tmp: Path, ds: DemoDataset) -> None:
     data = lr.open_lerobot(tmp)
     counts = [e.length for e in data.episodes]
     if counts != ds.frame_counts:
-        raise DatasetError(f"{tmp}: wrote episodes of {counts} frames, the source has {ds.frame_counts}")
+        raise DatasetError(
+            f"{tmp}: wrote episodes of {counts} frames, the source has {ds.frame_counts}"
+        )
     state = data.float_feature(lr.STATE_KEY, 7)
     source = np.concatenate([t.states for t in ds.episodes]).astype(np.float32)
     if not np.array_equal(state.astype(np.float32), source):
