@@ -10,6 +10,15 @@ import numpy as np
 from eyerl.data import VideoWriter
 
 W, H = 256, 128
+#: Frames per episode of the LeRobot tests' source dataset, and its video feature.
+N = 90
+KEY = "observation.images.equirect"
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """Peak signal-to-noise ratio (dB) of two uint8 images or stacks."""
+    mse = ((a.astype(np.float64) - b.astype(np.float64)) ** 2).mean()
+    return float(10 * np.log10(255.0**2 / max(mse, 1e-12)))
 
 
 def textured_frames(n: int, seed: int = 0) -> np.ndarray:

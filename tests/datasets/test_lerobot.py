@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
-from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +13,9 @@ import pytest
 
 from eyerl.cli import main
 from eyerl.data import (
-    DatasetWriter,
     DemoDataset,
-    EpisodeTable,
     VideoWriter,
     check_dataset,
-    default_video,
     lerobot_export,
 )
 from eyerl.data import lerobot as lr
@@ -28,46 +23,7 @@ from eyerl.data.lerobot_demos import LeRobotDemos, open_demos
 from eyerl.data.lerobot_export import ExportConfig, export_lerobot
 from eyerl.data.video import DatasetError, iter_frames
 
-from .helpers import H, W, demo_joints
-
-KEY = lr.EQUIRECT_KEY
-N = 90
-
-
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    mse = ((a.astype(np.float64) - b.astype(np.float64)) ** 2).mean()
-    return float(10 * np.log10(255.0**2 / max(mse, 1e-12)))
-
-
-@pytest.fixture(scope="module")
-def source(tmp_path_factory) -> Path:
-    """2 episodes x 90 frames (3 s at 30 fps) of the real Bled Lake timelapse at 256x128, a
-    red bar moving 7 px a frame over it (so every frame differs), smooth joints, targets."""
-    video = iter_frames(default_video(), size=(W, H))
-    out = tmp_path_factory.mktemp("src") / "ds"
-    with DatasetWriter(out, fps=30.0, chunk_length=10, description="lerobot test") as w:
-        for e in range(2):
-            frames = np.stack(list(islice(video, N)))
-            for i in range(N):
-                x = (7 * i) % (W - 12)
-                frames[i, 20:100, x : x + 12] = (240, 40, 40)
-            t = np.arange(N) / 30
-            targets = np.stack([np.sin(t), 0.2 * np.cos(t), np.full(N, 0.15)], 1)
-            table = EpisodeTable(t, demo_joints(N, e), np.linspace(0, 1, N), targets)
-            w.add_episode(table, frames=frames, name=f"take{e}")
-    return out
-
-
-@pytest.fixture(scope="module")
-def exported(source, tmp_path_factory) -> Path:
-    """``source`` as LeRobot v3.0, through the CLI, under umask 022."""
-    out = tmp_path_factory.mktemp("lerobot") / "ds"
-    old = os.umask(0o022)
-    try:
-        assert main(["dataset", "export-lerobot", str(source), "--out", str(out)]) == 0
-    finally:
-        os.umask(old)
-    return out
+from .helpers import KEY, H, N, W, psnr
 
 
 def test_export_layout_and_metadata(exported, source):

@@ -181,6 +181,7 @@ def test_gymnasium_registration_and_check_env(pano_files):
         panorama_width=512,
         pyramid=SMALL,
         episode_steps=20,
+        image_format="float_chw",
     )
     check_env(env.unwrapped, skip_render_check=True)
     obs, _ = env.reset(seed=3)
