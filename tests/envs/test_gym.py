@@ -56,7 +56,7 @@ def test_make_vec_native_batch_matches_sync_vector_env(kwargs):
     assert obs["pyramid"].shape == (3, 2, 32, 32, 3) and obs["pyramid"].dtype == np.uint8
     assert native.observation_space.contains(obs)
     for step in range(6):
-        obs, reward, terminated, truncated, info = native.step(native.action_space.sample())
+        obs, reward, _, truncated, info = native.step(native.action_space.sample())
         assert reward.shape == (3,) and native.observation_space.contains(obs)
         if step < 5:
             assert not truncated.any()
