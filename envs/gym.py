@@ -56,6 +56,8 @@ ENV_ID = "eyerl/EyeGym-v0"
 def observation_space(levels: int, resolution: int, image_format: ImageFormat) -> spaces.Dict:
     """The single-env observation space (module docstring)."""
     r = resolution
+    pyramid: spaces.Box
+    target: spaces.Box
     if image_format == "uint8_hwc":
         pyramid = spaces.Box(0, 255, shape=(levels, r, r, 3), dtype=np.uint8)
         target = spaces.Box(0, 255, shape=(r, r, 3), dtype=np.uint8)
@@ -153,7 +155,7 @@ class EyeGymEnv(gymnasium.Env):
             {},
         )
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self._td is None:
             return None
         return to_numpy(self._td, "uint8_hwc")["pyramid"][0, -1]

@@ -141,7 +141,7 @@ class LeRobotDemos(DemoDataset):
                 )
 
     @classmethod
-    def open(  # type: ignore[override]
+    def open(
         cls,
         root: str | Path,
         *,

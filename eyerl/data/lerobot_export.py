@@ -154,7 +154,7 @@ def _frame_columns(ds: DemoDataset, e: int, first_index: int) -> dict[str, np.nd
             f"{fps:g} fps frame grid; LeRobot needs a row per video frame at frame_index / fps"
         )
     state = table.states.astype(np.float32)
-    cols = {
+    cols: dict[str, np.ndarray] = {
         "timestamp": grid.astype(np.float32),
         "frame_index": np.arange(n, dtype=np.int64),
         "episode_index": np.full(n, e, np.int64),
