@@ -184,6 +184,11 @@ def open_demos(path: str | Path) -> DemoDataset:
     return DemoDataset.open(root)
 
 
+def _tasks(demos: LeRobotDemos) -> str:
+    tasks = sorted({t for ep in demos.data.episodes for t in ep.tasks})
+    return f" (tasks: {'; '.join(tasks)})" if tasks else ""
+
+
 def _counted(frames: Iterator[np.ndarray], bar: tqdm) -> Iterator[np.ndarray]:
     for f in frames:
         yield f
@@ -208,7 +213,7 @@ def import_lerobot(
     with bar, DatasetWriter(
         out, fps=m.fps, T_eye_urbase=demos.T_eye_urbase, chunk_length=m.chunk_length,
         parameterization=m.parameterization, overwrite=overwrite, crf=crf,
-        description=f"imported from the LeRobot dataset at {Path(src).resolve()}",
+        description=f"imported from the LeRobot dataset at {Path(src).resolve()}{_tasks(demos)}",
     ) as writer:  # fmt: skip
         for i, table in enumerate(demos.episodes):
             writer.add_episode(

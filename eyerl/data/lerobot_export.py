@@ -258,6 +258,10 @@ def export_lerobot(src: str | Path, out: str | Path, config: ExportConfig | None
             f"{sorted(sizes)}"
         )
     (width, height), fps = sizes.pop(), ds.meta.fps
+    if height % 2:
+        raise DatasetError(
+            f"{ds.root}: frames of {width}x{height}; H.264 in yuv420p needs an even height"
+        )
     with StagingDir(out, overwrite=cfg.overwrite) as tmp:
         videos = _VideoFiles(tmp, fps, (width, height), cfg)
         tables, episodes = [], []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -72,13 +73,19 @@ def test_export_layout_and_metadata(exported, source):
 
 def test_round_trip_keeps_joints_timestamps_and_frames(exported, source, tmp_path, capsys):
     back = tmp_path / "back"
-    assert main(["dataset", "import-lerobot", str(exported), "--out", str(back)]) == 0
+    old = os.umask(0o027)
+    try:
+        assert main(["dataset", "import-lerobot", str(exported), "--out", str(back)]) == 0
+    finally:
+        os.umask(old)
+    assert (back.stat().st_mode & 0o777) == 0o750  # the umask's, not a temporary folder's 0700
     assert main(["dataset", "validate", str(back)]) == 0
     assert "valid (2 episodes, 180 frames)" in capsys.readouterr().out
     a, b = DemoDataset.open(source), DemoDataset.open(back)
     assert [e.name for e in b.meta.episodes] == [e.name for e in a.meta.episodes]
     assert (b.meta.chunk_length, b.meta.parameterization) == (10, "absolute")
     assert b.meta.T_eye_urbase == a.meta.T_eye_urbase
+    assert b.meta.description.endswith("(tasks: reach for the target)")
     for e in range(len(a)):
         ta, tb = a.episodes[e], b.episodes[e]
         np.testing.assert_array_equal(tb.joints, ta.joints.astype(np.float32))  # exact in float32
