@@ -240,7 +240,7 @@ class ImportLeRobotCommand:
     """The equirect video feature (default: the one 2:1 video feature)."""
     state_key: str = STATE_KEY
     """The float feature holding the 6 UR joints (rad) and the gripper (0..1)."""
-    crf: int = 15
+    crf: int = 12
     """x264 quality of the per-episode videos (0 lossless ... 51)."""
     overwrite: bool = False
     """Replace an existing dataset at OUT."""

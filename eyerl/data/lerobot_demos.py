@@ -202,7 +202,7 @@ def import_lerobot(
     video_key: str | None = None,
     state_key: str = lr.STATE_KEY,
     config: ImportConfig | None = None,
-    crf: int = 15,
+    crf: int = 12,
     overwrite: bool = False,
 ) -> Path:
     """Write the LeRobot dataset ``src`` as an eyerl dataset at ``out`` (frames re-encoded,

@@ -52,14 +52,14 @@ class ExportConfig:
 
     Args:
         task: the task string of every episode (LeRobot's language instruction).
-        crf: x264 quality of the re-encoded video (0 lossless ... 51; 15 keeps an export and
-            re-import of a lossy source above 35 dB PSNR).
+        crf: x264 quality of the re-encoded video (0 lossless ... 51; 12 keeps every frame of an
+            export and re-import of a lossy 360 video above 35 dB PSNR).
         video_file_mb: start a new video file once one is larger (MB; LeRobot's default 200).
         overwrite: replace an existing dataset at the output (once the new one is complete).
     """
 
     task: str = "reach for the target"
-    crf: int = 15
+    crf: int = 12
     video_file_mb: float = VIDEO_FILE_MB
     overwrite: bool = False
 

@@ -96,7 +96,7 @@ def test_round_trip_keeps_joints_timestamps_and_frames(exported, source, tmp_pat
         fa = np.stack(list(iter_frames(a.video_path(e))))
         fb = np.stack(list(iter_frames(b.video_path(e))))
         assert fa.shape == fb.shape == (N, H, W, 3)
-        assert psnr(fa, fb) >= 35.0
+        assert min(psnr(x, y) for x, y in zip(fa, fb, strict=True)) >= 35.0  # every frame
         # Aligned: every frame is far closer to its own source frame than to its neighbours.
         for i in range(1, N - 1):
             assert psnr(fa[i], fb[i]) > max(psnr(fa[i - 1], fb[i]), psnr(fa[i + 1], fb[i])) + 3
