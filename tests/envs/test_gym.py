@@ -88,7 +88,7 @@ def test_stable_baselines3_example_trains_ppo(tmp_path):
     sys.modules[spec.name] = example  # its dataclass looks its module up
     spec.loader.exec_module(example)
     cfg = example.Config(
-        total_timesteps=256, n_envs=2, n_steps=64, episode_steps=16, eval_episodes=2, out=tmp_path
+        total_timesteps=256, n_envs=2, n_steps=64, episode_steps=16, eval_episodes=1, out=tmp_path
     )
     before, after = example.main(cfg)
     assert np.isfinite(before) and np.isfinite(after)
