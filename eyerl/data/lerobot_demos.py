@@ -28,7 +28,15 @@ import numpy as np
 from tqdm import tqdm
 
 from eyerl.data import lerobot as lr
-from eyerl.data.demos import STATE_NAMES, DatasetMeta, DemoDataset, EpisodeMeta, EpisodeTable
+from eyerl.data.demos import (
+    METADATA_FILE,
+    STATE_NAMES,
+    DatasetMeta,
+    DemoDataset,
+    EpisodeMeta,
+    EpisodeTable,
+    read_meta,
+)
 from eyerl.data.importers import ImportConfig
 from eyerl.data.stats import DemoStats
 from eyerl.data.video import DatasetError, probe_video
@@ -172,16 +180,33 @@ class LeRobotDemos(DemoDataset):
         )
 
 
+def _lerobot_root(path: str | Path) -> Path | None:
+    """The LeRobot dataset folder ``path`` names (``lerobot:PATH``, or a folder holding
+    ``meta/info.json`` and no eyerl metadata), else None."""
+    text = str(path)
+    if text.startswith(PREFIX):
+        return Path(text[len(PREFIX) :])
+    root = Path(path)
+    if (root / lr.INFO_FILE).is_file() and not (root / METADATA_FILE).is_file():
+        return root
+    return None
+
+
+def check_demos_meta(path: str | Path) -> None:
+    """Cheap check of a ``--data`` path's metadata (eyerl's, or LeRobot's info.json); raises a
+    DatasetError naming the file."""
+    root = _lerobot_root(path)
+    if root is None:
+        read_meta(Path(path))
+    else:
+        lr.read_info(root)
+
+
 def open_demos(path: str | Path) -> DemoDataset:
     """An eyerl dataset folder, or a LeRobot one (``lerobot:PATH``, or a folder holding
     ``meta/info.json`` and no eyerl metadata), opened and validated."""
-    text = str(path)
-    if text.startswith(PREFIX):
-        return LeRobotDemos.open(text[len(PREFIX) :])
-    root = Path(path)
-    if (root / lr.INFO_FILE).is_file() and not (root / "eyerl_dataset.json").is_file():
-        return LeRobotDemos.open(root)
-    return DemoDataset.open(root)
+    root = _lerobot_root(path)
+    return DemoDataset.open(path) if root is None else LeRobotDemos.open(root)
 
 
 def _tasks(demos: LeRobotDemos) -> str:

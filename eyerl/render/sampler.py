@@ -28,6 +28,10 @@ from eyerl.render.texture import EquirectTextures
 
 Backend = Literal["auto", "opencv", "torch"]
 
+#: Bumped whenever rendered pixels change (filtering, maps): derived data keyed by it, such as
+#: lattice feature tables, is rebuilt rather than read stale.
+RENDER_VERSION = 1
+
 
 class EquirectSampler:
     """Renders V fixed ray bundles (e.g. the L pyramid levels) for a batch of gazes.
@@ -108,7 +112,11 @@ class EquirectSampler:
         cache = self.cache(textures)
         if exact:
             eps = torch.zeros(b, dtype=torch.float64)
-            entries = [cache.exact(e) for e in elevation.detach().cpu().tolist()]
+            exact_maps: dict[float, MapEntry] = {}  # rows at one elevation share its maps
+            entries = [
+                exact_maps[e] if e in exact_maps else exact_maps.setdefault(e, cache.exact(e))
+                for e in elevation.detach().cpu().tolist()
+            ]
         else:
             bins, eps = cache.split(elevation)
             entries = [cache.get(i) for i in bins]

@@ -86,8 +86,9 @@ def test_torchrl_lerobot_experience_replay_reads_the_export(
 
 def lerobot_python() -> Path | None:
     """The LeRobot reader's virtual environment (built by .ci/lerobot-venv), if built."""
-    cache = Path(os.environ.get("EYERL_CACHE") or Path.home() / ".cache" / "eyerl")
-    venv = cache / "venvs" / "lerobot-dataset-0.4.4"
+    # Not eyerl's cache folder: the test session points EYERL_CACHE at a temporary one.
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    venv = Path(os.environ.get("EYERL_LEROBOT_VENV") or cache / "eyerl/venvs/lerobot-dataset-0.4.4")
     return venv / "bin" / "python" if (venv / ".complete").is_file() else None
 
 
