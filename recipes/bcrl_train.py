@@ -10,6 +10,7 @@ Usage:
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl          # + fixed-gaze baseline
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl --resume
     python recipes/bcrl_train.py --preset paper --data DEMOS --init runs/avp --out runs/bcrl
+    python recipes/bcrl_train.py --preset smoke --data lerobot:LEROBOT_DIR --out runs/bcrl_lr
     torchrun --nproc_per_node 2 recipes/bcrl_train.py --preset smoke --out runs/bcrl_ddp
     torchrun --nnodes 2 --nproc-per-node 8 --node-rank R --master-addr HOST --master-port PORT \
         recipes/bcrl_train.py --preset paper --data DEMOS --out RUN_DIR      # docs/scale.md
@@ -42,7 +43,7 @@ from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
 from eyerl.data import SynthConfig, assets_dir, write_synth_dataset
-from eyerl.data.demos import read_meta
+from eyerl.data.lerobot_demos import check_demos_meta, open_demos
 from eyerl.envs import ACTION_SETS
 from eyerl.errors import run_cli
 from eyerl.eval.video import write_bcrl_rollout
@@ -93,7 +94,8 @@ class BCRLConfig:
     out: Path = Path("runs/bcrl")
     """Run directory."""
     data: Path | None = None
-    """Demo dataset; None synthesises one into RUN_DIR/data/train (see ``synth``)."""
+    """Demo dataset; None synthesises one into RUN_DIR/data/train (see ``synth``). A LeRobot v3
+    dataset is read in place as ``lerobot:PATH`` (with playback frames "distinct")."""
     background: Path = assets_dir() / "jordan_pond_4096x2048.jpg"
     """Panorama (or 360 video) the synthetic demos are played on."""
     synth: SynthConfig = SynthConfig(
@@ -233,7 +235,7 @@ def check_config(cfg: BCRLConfig) -> None:
     if cfg.init is not None:
         check_inputs([cfg.init], "--init")
     if cfg.data is not None:
-        read_meta(cfg.data)  # DatasetError (a ValueError) names the file
+        check_demos_meta(cfg.data)  # DatasetError (a ValueError) names the file
     for name in cfg.baselines:
         check_weights(model_config(baseline_config(cfg, name, cfg.data or cfg.out / "data")))
     check_weights(model_config(cfg))
@@ -275,7 +277,7 @@ def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
     broadcast_parameters(fort, ctx)
     torch.manual_seed(ctx.seed(cfg.seed))  # each rank samples its own actions and episodes
     env = make_bcrl_env(
-        data, fort, make_hand_module(fort), cfg.playback, batch_size=cfg.batch_size,
+        open_demos(data), fort, make_hand_module(fort), cfg.playback, batch_size=cfg.batch_size,
         action_set=cfg.action_set, seed=ctx.seed(cfg.seed), device=cfg.device,
     )  # fmt: skip
     eye = make_eye_operator(fort, precomputed_features=True)
