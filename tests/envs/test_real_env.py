@@ -26,7 +26,9 @@ def real_env(jordan_pond_small):
     gc.freeze()  # keep collections short next to the 20 ms motor replies
     channel = f"eye-{uuid.uuid4().hex}"
     sim = SimulatedMotors.on_can(channel, {1: SimMotorConfig(), 2: SimMotorConfig()})
-    gimbal = Gimbal.from_can(channel, config=GimbalConfig(watchdog_timeout=2.0))
+    # Replies get 0.2 s (real motors: 20 ms): the fake camera renders in this process and may
+    # hold the GIL past 20 ms on a loaded machine; reply timing has tests of its own.
+    gimbal = Gimbal.from_can(channel, config=GimbalConfig(watchdog_timeout=2.0, reply_timeout=0.2))
     camera = FakeCamera(jordan_pond_small, CAM, gimbal.read_angles)
     config = RealEnvConfig(
         pyramid=PYR,
