@@ -41,6 +41,9 @@ class Config:
     warmup: int = 1
     threads: int = 0
     """Torch threads (0: each preset's own setting)."""
+    scenes: str | None = None
+    """cpu-search's scene set (default: the preset's, "train"); frames/s hardly depends on it,
+    the one-off table build does (e.g. "smoke": 3 scenes)."""
 
 
 def frames_per_s(run: Path, task: str, skip: int) -> list[float]:
@@ -55,6 +58,8 @@ def measure(preset: str, iterations: int, cfg: Config, root: Path) -> dict[str, 
         curve_every=0, checkpoint_every=cfg.warmup + iterations,
         threads=cfg.threads or ss.PRESETS[preset].threads,
     )  # fmt: skip
+    if run.tables and cfg.scenes:
+        run = dataclasses.replace(run, scenes=cfg.scenes)
     t0 = time.perf_counter()
     if run.tables:  # build (or load) the tables first: a one-off cost, reported apart
         ss.make_env(run, ss.make_fort(run))
