@@ -15,6 +15,7 @@ from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
 from eyerl.data import PanoramaError
+from eyerl.data.lattice import render_target_views
 from eyerl.envs import ACTION_SETS, EyeGym, EyeGymConfig, make_search_env
 from eyerl.render import FovealPyramid
 
@@ -295,11 +296,12 @@ def test_local_targets_and_retargeting(pano_files):
     assert changes == 3
     assert torch.equal(base.texture_index(), texture)
     # The target view shown is the new target's.
-    want = base._target_views(
-        torch.arange(6),
+    want = render_target_views(
+        base.textures,
+        texture,
         target,
         torch.rad2deg(2 * base._state["target_radius"]),
-        texture,
+        base.config.pyramid.resolution,
     )
     torch.testing.assert_close(td["target_view"], want)
 
