@@ -133,7 +133,7 @@ _BASE = SearchConfig()
 _SEARCH = dataclasses.replace(
     _BASE, model="cpu-search", scenes="train", batch_size=128, episode_steps=100, iterations=80,
     target_fov_deg=(40.0, 40.0), target_offset_deg=(75.0, 40.0), retarget_steps=20, tables=True,
-    match_bonus=1.0, checkpoint_every=10, curve_every=10,
+    match_bonus=1.0, checkpoint_every=10, curve_every=10, threads=1,
     ppo=PPOConfig(gamma=0.95, lmbda=0.9, epochs=4, minibatch_frames=512, lr=5e-4, entropy_coeff=0.005),
 )  # fmt: skip
 PRESETS: dict[str, SearchConfig] = {
