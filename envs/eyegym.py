@@ -381,7 +381,6 @@ class EyeGym(EnvBase):
         obs, self.action_spec, self.reward_spec, self.done_spec = eye_specs(
             b, cfg.pyramid, cfg.dynamics.action_set.n, dev
         )
-        obs["target_found"] = Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev)
         if self.tables is not None:
             del obs["pyramid"], obs["target_view"]
             n_views, n_targets = self.tables.views.shape[0], self.tables.targets.shape[0]

@@ -103,6 +103,7 @@ class RealEyeRobotEnv(EnvBase):
                 "target_radius": torch.zeros(1, 1),
                 "paused": torch.tensor([[not self.controller.hand_enabled()]]),
                 "eye_valid": torch.ones(1, 1, dtype=torch.bool),
+                "target_found": torch.zeros(1, 1, dtype=torch.bool),  # no known target here
                 "done": flag,
                 "terminated": torch.zeros(1, 1, dtype=torch.bool),
                 "truncated": flag.clone(),

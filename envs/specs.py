@@ -41,6 +41,7 @@ def eye_specs(
         target_radius=Bounded(0.0, math.pi, shape=(*b, 1), dtype=torch.float32, device=device),
         paused=flag.clone(),
         eye_valid=flag.clone(),
+        target_found=flag.clone(),
         shape=b, device=device,
     )  # fmt: skip
     action = Categorical(n_actions, shape=b, device=device)
