@@ -93,7 +93,10 @@ def eval_env(
     tables = None
     if lattice:
         fov = float(run["target_fov_deg"][0])
-        tables = table_builder(fort, search_lattice(ACTION_SETS[run["action_set"]], fov))
+        limits = tuple(run.get("elevation_limits_deg", (-60.0, 60.0)))
+        lattice = search_lattice(ACTION_SETS[run["action_set"]], fov, limits)  # type: ignore[arg-type]
+        tables = table_builder(fort, lattice)
+        kw.setdefault("elevation_limits_deg", limits)
     env = make_search_env(
         files, batch_size=batch_size, seed=seed, pyramid=fort.config.pyramid, episode_steps=steps,
         action_set=run["action_set"], continuous_start=False, tables=tables, **kw,

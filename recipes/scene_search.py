@@ -93,6 +93,8 @@ class SearchConfig:
     iterations: int = 20
     panorama_width: int = 1024
     action_set: Literal["paper", "release", "coarse"] = "paper"
+    elevation_limits_deg: tuple[float, float] = (-60.0, 60.0)
+    """The eye's (min, max) elevation (with ``tables``: multiples of the lattice step)."""
     target_fov_deg: tuple[float, float] = (10.0, 65.0)
     """Scene-search target FOV range (paper: 10 to 65; the evaluation uses 40)."""
     target_offset_deg: tuple[float, float] | None = None
@@ -198,7 +200,9 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
     )
     tables = None
     if cfg.tables:
-        lattice = search_lattice(ACTION_SETS[cfg.action_set], cfg.target_fov_deg[0])
+        lattice = search_lattice(
+            ACTION_SETS[cfg.action_set], cfg.target_fov_deg[0], cfg.elevation_limits_deg
+        )
         tables = table_builder(fort, lattice)
     env = make_search_env(
         files, batch_size=batch_size or cfg.batch_size, task=cfg.task, reward=cfg.reward, device=cfg.device,
@@ -206,6 +210,7 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
         panorama_width=cfg.panorama_width, action_set=cfg.action_set, continuous_start=not cfg.lattice,
         target_offset_deg=cfg.target_offset_deg, retarget_steps=cfg.retarget_steps,
         target_fov_deg=cfg.target_fov_deg, match_bonus=cfg.match_bonus, tables=tables,
+        elevation_limits_deg=cfg.elevation_limits_deg,
     )  # fmt: skip
     if tables is None:
         bb = fort.backbone

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import av
+import pytest
 import torch
 
 from eyerl.train.loading import load_fort
@@ -123,13 +124,15 @@ def test_search_preset_on_lattice_tables_trains_resumes_and_evaluates(tmp_path):
     assert results["smoke"]["random_walk"]["exact_match"] == summarize(trace)["exact_match"]
 
 
+@pytest.mark.timeout(900)
 def test_paper_preset_runs_on_tables_with_a_random_backbone(tmp_path):
     # The attention FoRT of the paper on the same tables (a coarse lattice keeps it short on CPU).
     ss = load("scene_search")
     cfg = dataclasses.replace(
         ss.PRESETS["paper"], out=tmp_path / "paper", tables=True, random_backbone=True, device="cpu",
         iterations=2, batch_size=2, episode_steps=4, panorama_width=256, scenes="smoke",
-        target_fov_deg=(40.0, 40.0), action_set="coarse", video=False, checkpoint_every=2,
+        target_fov_deg=(40.0, 40.0), action_set="coarse", elevation_limits_deg=(-30.0, 30.0),
+        video=False, checkpoint_every=2,
         ppo=dataclasses.replace(ss.PRESETS["paper"].ppo, epochs=1, minibatch_episodes=2),
     )  # fmt: skip
     assert ss.main(cfg).exists()
