@@ -501,12 +501,13 @@ class EyeGym(EnvBase):
             ends = done.squeeze(-1) | (
                 (s["step"] % n == 0) if n else torch.zeros_like(done.squeeze(-1))
             )
-            target = s["target_angles"]
-            seen = in_view(
-                gaze_direction(target[:, 0], target[:, 1]), s["azimuth"], s["elevation"],
-                self.config.pyramid.camera,
-            )  # fmt: skip
-            s["target_found"] = ends & seen
+            s["target_found"] = ends
+            if bool(ends.any()):  # only turn-ending steps are scored: no projection otherwise
+                target = s["target_angles"]
+                s["target_found"] = ends & in_view(
+                    gaze_direction(target[:, 0], target[:, 1]), s["azimuth"], s["elevation"],
+                    self.config.pyramid.camera,
+                )  # fmt: skip
         if self.demos is None and n:
             rows = torch.nonzero((s["step"] % n == 0) & ~done.squeeze(-1)).squeeze(-1)
             if len(rows):

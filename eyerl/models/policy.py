@@ -114,15 +114,11 @@ class FoRTTrunk(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.memoryless:
-            for key, value in self._independent_steps(tensordict).items():
-                tensordict.set(key, value)
-            return tensordict
-        if self.tables is not None:
-            obs = self._lookup(tensordict)
-            for key, value in self._run(obs).items():
-                tensordict.set(key, value)
-            return tensordict
-        for key, value in self._run(tensordict).items():
+            out = self._independent_steps(tensordict)
+        else:
+            obs = tensordict if self.tables is None else self._lookup(tensordict)
+            out = self._run(obs)
+        for key, value in out.items():
             tensordict.set(key, value)
         return tensordict
 

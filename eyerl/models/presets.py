@@ -80,12 +80,8 @@ PRESETS: dict[str, FoRTConfig] = {
         hand=dataclasses.replace(_PAPER.hand, depth=2),
     ),
     "cpu-search": dataclasses.replace(
-        _PAPER,
-        backbone=BackboneConfig("efficientnet_lite0"),
-        pyramid=dataclasses.replace(PYRAMID_PRESETS["release"], resolution=64),
-        width=64,
-        heads=4,
-        rope=RoPEConfig(axes=(4, 6, 6)),
+        _CPU_BCRL,  # its backbone, 3 x 64 px pyramid, width, heads and RoPE
+        image_positions=False,
         eye=StreamConfig(
             depth=1, window=1, readout=FlatReadoutConfig(inputs="similarity", hidden=256)
         ),
