@@ -134,6 +134,19 @@ class EyeGymConfig:
         retarget_steps: 0 (paper): one target per episode. N > 0: scene search draws a new
             target every N steps and the eye carries on from where it is (the evaluation's
             protocol: 20 steps per target). The step that draws one is rewarded for the new one.
+        target_jumps_deg: () (default): each new target is drawn like the first (around the
+            gaze with ``target_offset_deg``). Jumps (az, el) in degrees: each new target is the
+            gaze moved by one of them, drawn uniformly, its elevation step reversed where it
+            would leave the limits. With the evaluation's grid steps (60 deg along a row, 30
+            between rows) every target starts where the evaluation's do for an eye that found
+            the last one: just outside its view.
+        target_jumps_from_last: with ``target_jumps_deg``, the probability that a jump starts
+            from the last *target* instead of the gaze: as in the evaluation, an eye that missed
+            a target then has the next one far away, and must learn to find it from there.
+        target_elevation_limits_deg: None (default): scene-search targets lie within the eye's
+            elevation limits. (min, max) deg: within these. Targets drawn near the gaze are held
+            to the band by reflection at its edges (a clamp would pile them up there, and an eye
+            that learns where targets lie would follow; the evaluation's grid spans +-45 deg).
         sprite_radius_deg: angular radius range of pasted objects.
         pasted_per_panorama: how many sprite placements are baked per panorama (a pool drawn
             from at each reset; each costs one prepared texture in memory).
@@ -150,6 +163,9 @@ class EyeGymConfig:
     target_fov_deg: tuple[float, float] = (10.0, 65.0)
     target_offset_deg: tuple[float, float] | None = None
     retarget_steps: int = 0
+    target_jumps_deg: tuple[tuple[float, float], ...] = ()
+    target_jumps_from_last: float = 0.0
+    target_elevation_limits_deg: tuple[float, float] | None = None
     sprite_radius_deg: tuple[float, float] = (4.0, 8.0)
     pasted_per_panorama: int = 4
     demos: DemoModeConfig = field(default_factory=DemoModeConfig)
@@ -171,6 +187,16 @@ class EyeGymConfig:
             raise ValueError(
                 f"EyeGymConfig: need retarget_steps >= 0 and target_offset_deg >= 0, got "
                 f"{self.retarget_steps}, {self.target_offset_deg}"
+            )
+        if any(len(j) != 2 for j in self.target_jumps_deg):
+            raise ValueError(
+                f"EyeGymConfig: target_jumps_deg must be (azimuth, elevation) pairs, got "
+                f"{self.target_jumps_deg}"
+            )
+        if not 0.0 <= self.target_jumps_from_last <= 1.0:
+            raise ValueError(
+                f"EyeGymConfig: target_jumps_from_last must lie in [0, 1], got "
+                f"{self.target_jumps_from_last}"
             )
         lo, hi = self.target_fov_deg
         if not 0 < lo <= hi < 180:
@@ -345,7 +371,7 @@ class EyeGym(EnvBase):
         ``gaze`` (n, 2): the gazes that local scene-search targets (``target_offset_deg``) are
         drawn around. With lattice tables, scene-search targets snap to the target grid."""
         cfg = self.config
-        lo, hi = (math.radians(x) for x in cfg.dynamics.elevation_limits_deg)
+        lo, hi = self._target_elevations()
         if cfg.task == "scene_search":
             tex = torch.randint(len(self.textures), (n,), generator=self.rng)
             u = torch.rand(n, 3, generator=self.rng, dtype=torch.float64)
@@ -357,12 +383,8 @@ class EyeGym(EnvBase):
             else:
                 da, de = (math.radians(x) for x in cfg.target_offset_deg)
                 az = wrap_angle(gaze[:, 0] + da * (2 * u[:, 0] - 1))
-                el = (gaze[:, 1] + de * (2 * u[:, 1] - 1)).clamp(lo, hi)
-            if self.tables is not None:
-                sa, se = (math.radians(x) for x in self.tables.lattice.target_step_deg)
-                az = wrap_angle(torch.round(az / sa) * sa)
-                el = (torch.round((el - lo) / se) * se + lo).clamp(lo, hi)
-            return tex, torch.stack((az, el), -1), torch.deg2rad(fov) / 2, fov
+                el = _reflect(gaze[:, 1] + de * (2 * u[:, 1] - 1), lo, hi)
+            return tex, self._snap(torch.stack((az, el), -1)), torch.deg2rad(fov) / 2, fov
         tex = torch.randint(len(self.textures), (n,), generator=self.rng)
         which = [
             int(torch.randint(len(self._objects[int(t)]), (1,), generator=self.rng)) for t in tex
@@ -563,7 +585,38 @@ class EyeGym(EnvBase):
         s = self._state
         gaze = torch.stack((s["azimuth"][rows], s["elevation"][rows]), -1)
         _, angles, radius, fov = self._draw_targets(len(rows), gaze)
+        if self.config.target_jumps_deg and self.config.task == "scene_search":
+            last = torch.rand(len(rows), generator=self.rng) < self.config.target_jumps_from_last
+            start = torch.where(last[:, None], s["target_angles"][rows], gaze)
+            angles = self._snap(self._jump(start))
         self._place_targets(rows, s["texture"][rows], angles, radius, fov)
+
+    def _target_elevations(self) -> tuple[float, float]:
+        """(min, max) scene-search target elevation, rad: ``target_elevation_limits_deg``, held
+        inside the eye's limits."""
+        eye = self.config.dynamics.elevation_limits_deg
+        lo, hi = self.config.target_elevation_limits_deg or eye
+        return math.radians(max(lo, eye[0])), math.radians(min(hi, eye[1]))
+
+    def _snap(self, angles: Tensor) -> Tensor:
+        """Scene-search targets (n, 2) rad as they are placed: on the target grid with tables."""
+        if self.tables is None:
+            return angles
+        lo, hi = (math.radians(x) for x in self.config.dynamics.elevation_limits_deg)
+        sa, se = (math.radians(x) for x in self.tables.lattice.target_step_deg)
+        az = wrap_angle(torch.round(angles[:, 0] / sa) * sa)
+        el = (torch.round((angles[:, 1] - lo) / se) * se + lo).clamp(lo, hi)
+        return torch.stack((az, el), -1)
+
+    def _jump(self, last: Tensor) -> Tensor:
+        """(n, 2) new targets: ``last`` (n, 2) rad moved by one of ``target_jumps_deg`` each,
+        the elevation step reversed where it would leave the eye's limits."""
+        jumps = torch.deg2rad(torch.tensor(self.config.target_jumps_deg, dtype=torch.float64))
+        pick = jumps[torch.randint(len(jumps), (len(last),), generator=self.rng)]
+        lo, hi = self._target_elevations()
+        el = last[:, 1] + pick[:, 1]
+        el = torch.where((el < lo - 1e-9) | (el > hi + 1e-9), last[:, 1] - pick[:, 1], el)
+        return torch.stack((wrap_angle(last[:, 0] + pick[:, 0]), _reflect(el, lo, hi)), -1)
 
     def _place_targets(
         self, rows: Tensor, textures: Tensor, angles: Tensor, radius: Tensor, fov_deg: Tensor
@@ -600,3 +653,13 @@ class EyeGym(EnvBase):
         """The current observation (after :meth:`set_targets`), keeping ``tensordict``'s other keys."""
         done = tensordict.get("done", torch.zeros(*self.batch_size, 1, dtype=torch.bool)).cpu()
         return tensordict.update(self._observe(done))
+
+
+def _reflect(x: Tensor, lo: float, hi: float) -> Tensor:
+    """``x`` folded back into [lo, hi] at its edges (a mirror, not a clamp: no mass piles up
+    on the edges)."""
+    span = hi - lo
+    if span <= 0:
+        return torch.full_like(x, lo)
+    y = torch.remainder(x - lo, 2 * span)
+    return lo + torch.where(y > span, 2 * span - y, y)

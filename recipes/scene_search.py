@@ -9,8 +9,9 @@ Two paths, one loop:
 - ``--preset cpu-search`` (``make demo``): the eye on the gaze lattice reads a feature table
   (``eyerl.data.lattice``: the backbone's tokens of every lattice view, computed once and
   cached), so a step is a lookup; a memoryless "similarity" eye trains on flat minibatches of
-  128 envs x 100 steps, on the evaluation's distribution (40-degree targets near the gaze, a
-  new one every 20 steps, the gaze carried on), over mosaics and video frames of real scenes;
+  128 envs x 100 steps, on the evaluation's distribution (40-degree targets, a new one every
+  20 steps one grid step of the evaluation from the gaze: 60 degrees along, 30 across, within
+  +-45 degrees of elevation; the gaze carried on), over mosaics and video frames of real scenes;
 - the render path (``cpu-demo``, ``paper``, ``release``): every step renders the pyramid; a
   content-keyed cache feeds the backbone (``--tables`` puts these presets on the lattice too).
 
@@ -101,6 +102,14 @@ class SearchConfig:
     """None (paper): targets anywhere. (a, e): within +-a deg azimuth, +-e deg elevation of the gaze."""
     retarget_steps: int = 0
     """0 (paper): one target per episode; N: a new target every N steps (the evaluation's protocol)."""
+    target_jumps_deg: tuple[tuple[float, float], ...] = ()
+    """() : each new target drawn like the first. (az, el) jumps: each new target is
+    the gaze moved by a jump drawn from these (the evaluation's grid steps: 60 along a row, 30 down)."""
+    target_jumps_from_last: float = 0.0
+    """With jumps: the probability that one starts from the last target, not the gaze (as in the
+    evaluation, where an eye that missed a target is far from the next)."""
+    target_elevation_limits_deg: tuple[float, float] | None = None
+    """Scene-search targets' (min, max) elevation (None: the eye's limits)."""
     lattice: bool = True
     """Start gazes on the action lattice, so views repeat and cached features hit."""
     tables: bool = False
@@ -135,6 +144,8 @@ _BASE = SearchConfig()
 _SEARCH = dataclasses.replace(
     _BASE, model="cpu-search", scenes="train", batch_size=128, episode_steps=100, iterations=80,
     target_fov_deg=(40.0, 40.0), target_offset_deg=(75.0, 40.0), retarget_steps=20, tables=True,
+    target_jumps_deg=((60.0, 0.0), (-60.0, 0.0)) * 2 + ((0.0, 30.0), (0.0, -30.0)),
+    target_elevation_limits_deg=(-45.0, 45.0),
     match_bonus=1.0, checkpoint_every=10, curve_every=10, threads=1,
     ppo=PPOConfig(gamma=0.95, lmbda=0.9, epochs=4, minibatch_frames=512, lr=5e-4, entropy_coeff=0.005),
 )  # fmt: skip
@@ -209,6 +220,8 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
         seed=cfg.seed, pyramid=fort.config.pyramid, episode_steps=episode_steps or cfg.episode_steps,
         panorama_width=cfg.panorama_width, action_set=cfg.action_set, continuous_start=not cfg.lattice,
         target_offset_deg=cfg.target_offset_deg, retarget_steps=cfg.retarget_steps,
+        target_jumps_deg=cfg.target_jumps_deg, target_jumps_from_last=cfg.target_jumps_from_last,
+        target_elevation_limits_deg=cfg.target_elevation_limits_deg,
         target_fov_deg=cfg.target_fov_deg, match_bonus=cfg.match_bonus, tables=tables,
         elevation_limits_deg=cfg.elevation_limits_deg,
     )  # fmt: skip

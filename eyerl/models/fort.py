@@ -147,7 +147,7 @@ class Stream(nn.Module):
             None
             if ro is None
             else FlatReadout(
-                ro, channels, tokens, cfg.pyramid.levels, cfg.width, len(BASE_TOKENS), token_rays
+                ro, channels, tokens, cfg.pyramid.levels, cfg.width, BASE_TOKENS, token_rays
             )
         )
         self.n_base = len(BASE_TOKENS) + (self.readout_mode == "token")

@@ -25,9 +25,11 @@
 - "cpu-search": scene and object search on two CPU cores: EfficientNet-Lite0 over the released
   3 crops at 64 px (4 x 4 tokens a level; 112 px costs 3x the table-building time), read by a
   memoryless eye through a "similarity" readout: each token's cosine similarity to the
-  target's pooled feature, by position, into a 2 x 256 MLP. The comparison an attention eye
-  has to discover from reward is its input, so it trains from a lattice feature table at
-  thousands of frames per second (recipes/scene_search.py --preset cpu-search);
+  target's pooled feature, standardised over the step's tokens, by position, into a 2 x 256
+  MLP with the gaze token only (with the target token too, the eye learned where the training
+  scenes' targets lie, which held on no other scene). The comparison an attention eye has to
+  discover from reward is its input, so it trains from a lattice feature table at thousands
+  of frames per second (recipes/scene_search.py --preset cpu-search);
 - "tiny": a random tiny ViT over 2 x 32 crops, width 32: for tests ("tiny-search": with the
   "cpu-search" eye).
 """
@@ -83,7 +85,11 @@ PRESETS: dict[str, FoRTConfig] = {
         _CPU_BCRL,  # its backbone, 3 x 64 px pyramid, width, heads and RoPE
         image_positions=False,
         eye=StreamConfig(
-            depth=1, window=1, readout=FlatReadoutConfig(inputs="similarity", hidden=256)
+            depth=1,
+            window=1,
+            readout=FlatReadoutConfig(
+                inputs="similarity", hidden=256, standardise=True, base_tokens=("gaze",)
+            ),
         ),
         hand=StreamConfig(depth=1, window=1),
         chunk=1,

@@ -71,6 +71,14 @@ class FlatReadoutConfig:
         "similarity" (each token's cosine similarity to the target, and minus its level's
         maximum; needs a target).
     heads: attention poolings per level with ``inputs="world"``.
+    standardise: with ``inputs="similarity"``, standardise each step's similarities over all
+        its tokens (zero mean, unit std, then the gap to each level's best): cosines of one
+        backbone's tokens spread by ~0.1 around a scene-dependent level, so raw they reach the
+        MLP at a tenth of the scale of its other inputs and shift from scene to scene.
+    base_tokens: which of the stream's non-image tokens ("gaze", "proprio", "target") the MLP
+        reads besides the image features. A search eye trained on a few scenes memorises them
+        through the target token (which way each training target lies); without it, it reads
+        the comparison only, which holds on scenes it never saw.
     """
 
     mode: ReadoutMode = "head"
@@ -80,6 +88,8 @@ class FlatReadoutConfig:
     depth: int = 2
     inputs: ReadoutInputs = "slots"
     heads: int = 4
+    standardise: bool = False
+    base_tokens: tuple[str, ...] = ("gaze", "proprio", "target")
 
     def __post_init__(self) -> None:
         if self.mode not in ("head", "token"):
@@ -94,6 +104,11 @@ class FlatReadoutConfig:
         if min(self.token_dim, self.hidden, self.depth, self.heads) < 1:
             raise ValueError(
                 f"FlatReadoutConfig: token_dim, hidden, depth, heads must be >= 1: {self}"
+            )
+        if not set(self.base_tokens) <= {"gaze", "proprio", "target"}:
+            raise ValueError(
+                f"FlatReadoutConfig: base_tokens must be among 'gaze', 'proprio', 'target': "
+                f"{self.base_tokens}"
             )
         if self.levels is not None and (not self.levels or min(self.levels) < 0):
             raise ValueError(f"FlatReadoutConfig: levels must be non-empty indices >= 0: {self}")
@@ -115,8 +130,9 @@ class FlatReadout(nn.Module):
     Args:
         config: the readout's settings.
         channels: backbone channels C. tokens: tokens per level G2. levels: pyramid levels L.
-        width: model width D (of the stream's tokens and of the output). base_tokens: the
-            stream's non-image tokens per step the readout also reads (3: gaze, proprio, target).
+        width: model width D (of the stream's tokens and of the output). base_names: the
+            stream's non-image tokens per step, in order (``config.base_tokens`` picks the
+            ones the MLP reads).
         token_rays: (L, G2, 3) unit camera-frame (OpenCV) ray of every token centre; needed by
             ``inputs="world"``.
     """
@@ -128,7 +144,7 @@ class FlatReadout(nn.Module):
         tokens: int,
         levels: int,
         width: int,
-        base_tokens: int = 3,
+        base_names: tuple[str, ...] = ("gaze", "proprio", "target"),
         token_rays: Tensor | None = None,
     ):
         super().__init__()
@@ -158,7 +174,10 @@ class FlatReadout(nn.Module):
             n_img = len(chosen) * config.heads * (3 + config.token_dim + 1)
         else:
             n_img = len(chosen) * tokens * config.token_dim
-        n_in = n_img + base_tokens * width
+        self.base_index: Tensor
+        picked = [base_names.index(name) for name in config.base_tokens]
+        self.register_buffer("base_index", torch.tensor(picked, dtype=torch.long), persistent=False)
+        n_in = n_img + len(picked) * width
         layers: list[nn.Module] = []
         for _ in range(config.depth):
             layers += [nn.Linear(n_in, config.hidden), nn.GELU()]
@@ -180,15 +199,19 @@ class FlatReadout(nn.Module):
         if self.similarity:
             if target is None:
                 raise ValueError("FlatReadout: inputs='similarity' needs a target (target_view)")
-            x = target_similarity(chosen, target)
-            return self.mlp(torch.cat((x.flatten(1), base.flatten(1)), -1))
+            x = target_similarity(chosen, target, standardise=self.config.standardise)
+            return self.mlp(torch.cat((x.flatten(1), self._base(base)), -1))
         assert self.proj is not None
         x = self.proj(self.norm(chosen))  # (n, L', G2, P)
         if self.world:
             if gaze is None:
                 raise ValueError("FlatReadout: inputs='world' needs the gaze direction")
             x = self._pool(x, gaze.reshape(-1, 3))
-        return self.mlp(torch.cat((x.flatten(1), base.flatten(1)), -1))
+        return self.mlp(torch.cat((x.flatten(1), self._base(base)), -1))
+
+    def _base(self, base: Float[Tensor, "n M D"]) -> Float[Tensor, "n K"]:
+        """The picked non-image tokens, flattened."""
+        return base.index_select(1, self.base_index).flatten(1)
 
     def _pool(self, x: Float[Tensor, "n L G2 P"], gaze: Float[Tensor, "n 3"]) -> Tensor:
         """(n, L', heads, 3 + P + 1): attended world direction, feature and score strength."""
@@ -204,10 +227,15 @@ class FlatReadout(nn.Module):
 
 
 def target_similarity(
-    features: Float[Tensor, "n L G2 C"], target: Float[Tensor, "n C"]
+    features: Float[Tensor, "n L G2 C"], target: Float[Tensor, "n C"], standardise: bool = False
 ) -> Float[Tensor, "n L G2 2"]:
-    """Per token, the cosine similarity s to the target feature, and s minus its level's max."""
+    """Per token, the cosine similarity s to the target feature, and s minus its level's max
+    (``standardise``: s standardised over the step's L * G2 tokens first)."""
     f = nn.functional.normalize(features, dim=-1)
     t = nn.functional.normalize(target.to(f.dtype), dim=-1)
     sim = torch.einsum("nlgc,nc->nlg", f, t)
+    if standardise:
+        flat = sim.flatten(1)
+        mean, std = flat.mean(1), flat.std(1)
+        sim = (sim - mean[:, None, None]) / (std[:, None, None] + 1e-6)
     return torch.stack((sim, sim - sim.amax(-1, keepdim=True)), -1)

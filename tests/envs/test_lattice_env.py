@@ -64,6 +64,67 @@ def test_lattice_env_specs_and_small_frames(fort) -> None:
     )
 
 
+def test_target_jumps_put_each_new_target_one_jump_from_the_gaze(fort) -> None:
+    """target_jumps_deg: every new target is the gaze moved by one of the jumps (the
+    evaluation's grid steps), snapped to the target grid, the elevation step turned back at the
+    limits."""
+    jumps = ((60.0, 0.0), (-60.0, 0.0), (0.0, 30.0), (0.0, -30.0))
+    env = make(fort, tables=True, batch_size=8, episode_steps=12, retarget_steps=3,
+               target_jumps_deg=jumps)  # fmt: skip
+    base = env.base_env
+    td = env.reset()
+    seen = set()
+    for t in range(1, 12):
+        td["action"] = torch.randint(base.action_spec.n, (8,))
+        gaze = base.gaze_angles().clone()
+        td = env.step(td)["next"]
+        if t % 3:
+            continue
+        gaze = base.gaze_angles()
+        d = torch.rad2deg(base._state["target_angles"] - gaze)
+        d[:, 0] = torch.remainder(d[:, 0] + 180, 360) - 180
+        for da, de in d.tolist():
+            # Gazes sit on the 10-degree lattice, targets on the 10 x 15 grid: an elevation
+            # jump lands within 5 degrees of 30.
+            match = [j for j in jumps if abs(da - j[0]) < 1e-6 and abs(de - j[1]) <= 5 + 1e-6]
+            assert match or (abs(da) < 1e-6 and abs(abs(de) - 30) <= 5 + 1e-6), (da, de)
+            seen.add(match[0] if match else "turned back")
+    assert len(seen) >= 3  # the jumps are drawn, not one of them always
+    limits = torch.deg2rad(torch.tensor([-60.0, 60.0], dtype=torch.float64))
+    el = base._state["target_angles"][:, 1]
+    assert bool(((el >= limits[0] - 1e-9) & (el <= limits[1] + 1e-9)).all())
+    with pytest.raises(ValueError, match="target_jumps_deg"):
+        make(fort, tables=True, target_jumps_deg=((60.0,),))
+
+
+def test_jumps_from_the_last_target_and_target_elevation_limits(fort) -> None:
+    """With target_jumps_from_last=1 each new target is one jump from the last target wherever
+    the eye went; target_elevation_limits_deg keeps every target inside its band."""
+    env = make(fort, tables=True, batch_size=8, episode_steps=12, retarget_steps=3,
+               target_jumps_deg=((60.0, 0.0), (0.0, 30.0)), target_jumps_from_last=1.0,
+               target_elevation_limits_deg=(-45.0, 45.0))  # fmt: skip
+    base = env.base_env
+    td = env.reset()
+    els = []
+    for t in range(1, 12):
+        last = base._state["target_angles"].clone()
+        td["action"] = torch.randint(base.action_spec.n, (8,))
+        td = env.step(td)["next"]
+        now = base._state["target_angles"]
+        els.append(now[:, 1].clone())
+        if t % 3:
+            continue
+        d = torch.rad2deg(now - last)
+        d[:, 0] = torch.remainder(d[:, 0] + 180, 360) - 180
+        lateral = (d[:, 0].abs() - 60).abs() < 1e-6
+        vertical = (d[:, 0].abs() < 1e-6) & ((d[:, 1].abs() - 30).abs() < 1e-6)
+        assert bool((lateral | vertical).all()), d
+    el = torch.rad2deg(torch.cat(els))
+    assert float(el.abs().max()) <= 45 + 1e-6
+    with pytest.raises(ValueError, match="target_jumps_from_last"):
+        make(fort, tables=True, target_jumps_from_last=1.5)
+
+
 def test_policy_on_tables_equals_policy_on_rendered_features(fort) -> None:
     lattice, render = make(fort, tables=True), make(fort, tables=False)
     td_l, td_r = lattice.reset(), render.reset()  # same seed: same gazes

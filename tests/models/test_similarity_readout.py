@@ -22,6 +22,19 @@ def test_target_similarity_is_cosine_and_its_gap_to_the_best_token() -> None:
     torch.testing.assert_close(target_similarity(5 * feats, 0.1 * target), sim)
 
 
+def test_standardised_similarity_has_unit_spread_and_ignores_the_scene_level() -> None:
+    g = torch.Generator().manual_seed(0)
+    feats, target = torch.randn(3, 2, 5, 8, generator=g), torch.randn(3, 8, generator=g)
+    z = target_similarity(feats, target, standardise=True)
+    flat = z[..., 0].flatten(1)
+    torch.testing.assert_close(flat.mean(1), torch.zeros(3), atol=1e-5, rtol=0)
+    torch.testing.assert_close(flat.std(1), torch.ones(3), atol=1e-4, rtol=0)
+    # Each level's best token is at gap 0, and the order of the tokens is the cosine's.
+    assert torch.equal(z[..., 1].amax(-1), torch.zeros(3, 2))
+    raw = target_similarity(feats, target)[..., 0]
+    assert torch.equal(z[..., 0].argsort(-1), raw.argsort(-1))
+
+
 def obs(n: int, cfg, generator) -> TensorDict:
     c, g2, levels = 32, (cfg.pyramid.resolution // 8) ** 2, cfg.pyramid.levels
     gaze = torch.nn.functional.normalize(torch.randn(n, 3, generator=generator), dim=-1)
