@@ -502,7 +502,9 @@ class EyeGym(EnvBase):
             az, el = self._clamp_gaze(az, el)
             s["azimuth"][rows], s["elevation"][rows] = az, el
             s["step"][rows] = 0
-            s["target_found"][rows] = False
+            found = s["target_found"].clone()  # copy-on-write: past observations hold it
+            found[rows] = False
+            s["target_found"] = found
             if self.demos is None:
                 tex, angles, radius, fov = self._draw_targets(len(rows), torch.stack((az, el), -1))
                 self._place_targets(rows, tex, angles, radius, fov)
@@ -632,7 +634,7 @@ class EyeGym(EnvBase):
             views = render_target_views(self.textures, textures, angles, fov_deg, r)
             self._set_target_views(rows, views)
         elif self._target_offset is not None:  # object search: the drawn object's entry
-            s["target_index"][rows] = self._target_offset[textures] + self._drawn_objects
+            self._set_target_index(rows, self._target_offset[textures] + self._drawn_objects)
         else:
             lat = self.tables.lattice
             if not bool((fov_deg == lat.target_fov_deg).all()):
@@ -640,7 +642,15 @@ class EyeGym(EnvBase):
                     f"EyeGym: lattice targets have the tables' FOV {lat.target_fov_deg} deg, got "
                     f"{sorted(set(fov_deg.tolist()))}"
                 )
-            s["target_index"][rows] = lat.target_index(textures, angles[:, 0], angles[:, 1])
+            self._set_target_index(rows, lat.target_index(textures, angles[:, 0], angles[:, 1]))
+
+    def _set_target_index(self, rows: Tensor, index: Tensor) -> None:
+        """Copy-on-write, like :meth:`_set_target_views`: an observation hands out the state's
+        index tensor, and a collected batch still holds the ones of its past steps (written in
+        place, every step of a batch would read the batch's last target)."""
+        target_index = self._state["target_index"].clone()
+        target_index[rows] = index
+        self._state["target_index"] = target_index
 
     def _set_target_views(self, rows: Tensor, views: Tensor) -> None:
         """Copy-on-write: observations hand out the state's tensor without copying it each step,

@@ -52,6 +52,7 @@ from eyerl.eval.video import write_search_rollout
 from eyerl.io import write_bytes
 from eyerl.models import PRESETS as MODELS
 from eyerl.models import make_eye_operator
+from eyerl.rewards import GuideAction
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
 from eyerl.train.checkpoint import Progress, latest, resume_checkpoint, rotation, save_checkpoint
 from eyerl.train.cli import preset_cli
@@ -147,7 +148,10 @@ _SEARCH = dataclasses.replace(
     target_jumps_deg=((60.0, 0.0), (-60.0, 0.0)) * 2 + ((0.0, 30.0), (0.0, -30.0)),
     target_elevation_limits_deg=(-45.0, 45.0),
     match_bonus=1.0, checkpoint_every=10, curve_every=10, threads=1,
-    ppo=PPOConfig(gamma=0.95, lmbda=0.9, epochs=4, minibatch_frames=512, lr=5e-4, entropy_coeff=0.005),
+    ppo=PPOConfig(
+        gamma=0.95, lmbda=0.9, epochs=4, minibatch_frames=512, lr=5e-4, entropy_coeff=0.005,
+        guide_coeff=1.0,
+    ),
 )  # fmt: skip
 PRESETS: dict[str, SearchConfig] = {
     "smoke": dataclasses.replace(
@@ -228,6 +232,9 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
     if tables is None:
         bb = fort.backbone
         env.append_transform(PyramidFeatures(bb, bb.grid * bb.grid, bb.channels))
+    if cfg.ppo.guide_coeff:  # the teacher's move toward the target, for the guide loss
+        deltas = ACTION_SETS[cfg.action_set].deltas()
+        env.append_transform(GuideAction(deltas, cfg.elevation_limits_deg))
     return env
 
 

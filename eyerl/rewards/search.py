@@ -10,9 +10,11 @@ import math
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.data import Categorical
 from torchrl.envs import Transform
 
 from eyerl.render.cameras import Camera
+from eyerl.render.geometry import gaze_direction
 from eyerl.render.visibility import angle_to_target, centredness
 
 
@@ -70,3 +72,40 @@ class ExactMatchBonus(Transform):
         found = next_tensordict["target_found"].to(torch.float32)
         next_tensordict["reward"] = next_tensordict["reward"] + self.bonus * found
         return next_tensordict
+
+
+class GuideAction(Transform):
+    """Writes "guide_action" (B,): the move that brings the gaze closest to the target, by angle
+    ("stay", index 0, where no move gets closer). Privileged: it reads the target's true
+    direction, so it is a training signal (``PPOConfig.guide_coeff``), never a policy input.
+
+    Args:
+        deltas: (n, 2) the action set's (delta azimuth, delta elevation), rad
+            (:meth:`eyerl.envs.actions.EyeActionSet.deltas`).
+        elevation_limits_deg: the eye's (min, max) elevation; moves past them stop there.
+    """
+
+    def __init__(self, deltas: torch.Tensor, elevation_limits_deg: tuple[float, float]):
+        super().__init__(in_keys=["gaze_angles", "target_direction"], out_keys=["guide_action"])
+        self.register_buffer("deltas", deltas.detach().float().clone())
+        self.limits = tuple(math.radians(x) for x in elevation_limits_deg)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        angles = next_tensordict["gaze_angles"]  # (..., 2)
+        target = next_tensordict["target_direction"]  # (..., 3)
+        d = self.deltas.to(angles.device)
+        az = angles[..., None, 0] + d[:, 0]  # (..., n)
+        el = (angles[..., None, 1] + d[:, 1]).clamp(*self.limits)
+        gaze = gaze_direction(az, el)
+        cos = (gaze * target[..., None, :]).sum(-1)  # (..., n); argmax: first (stay) on ties
+        next_tensordict["guide_action"] = cos.argmax(-1)
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        observation_spec["guide_action"] = Categorical(
+            len(self.deltas), shape=observation_spec.shape, device=observation_spec.device
+        )
+        return observation_spec

@@ -10,6 +10,7 @@ reads only its step) trains on flat minibatches of single steps instead
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -87,6 +88,10 @@ class PPOConfig:
         max_grad_norm: gradient-norm clip.
         normalize_advantage: normalise advantages per minibatch.
         loss_mask_key: optional bool key (e.g. "eye_valid") that masks steps out of the losses.
+        guide_coeff: weight of a guide loss, the negative log-likelihood of the batch's
+            ``guide_key`` actions (a privileged teacher's, e.g. :class:`eyerl.rewards.GuideAction`:
+            the move toward the target) under the policy, added to PPO's (0: PPO alone).
+        guide_key: the batch key holding the teacher's actions.
     """
 
     gamma: float = 0.99
@@ -104,6 +109,8 @@ class PPOConfig:
     max_grad_norm: float = 1.0
     normalize_advantage: bool = True
     loss_mask_key: str | None = None
+    guide_coeff: float = 0.0
+    guide_key: str = "guide_action"
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.minibatch_episodes < 1 or self.minibatch_frames < 0:
@@ -208,6 +215,10 @@ class PPOLearner:
                     minibatch = self.trunk(minibatch)
                 losses = self.loss(minibatch)
                 total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+                if cfg.guide_coeff:
+                    guide = self._guide_loss(minibatch)
+                    total = total + cfg.guide_coeff * guide
+                    sums["loss_guide"] = sums.get("loss_guide", 0.0) + float(guide.detach())
                 grad_norm = gradient_step(
                     self.optimizer, total, self._params, cfg.max_grad_norm, self._reduce_gradients
                 )
@@ -227,6 +238,14 @@ class PPOLearner:
         metrics = {k: v / max(steps, 1) for k, v in sums.items()}
         metrics["lr"] = self.optimizer.param_groups[0]["lr"]
         return metrics
+
+    def _guide_loss(self, minibatch: TensorDictBase) -> torch.Tensor:
+        """Mean negative log-likelihood of the teacher's actions under the current policy."""
+        actor = self.loss.actor_network
+        params = self.loss.actor_network_params
+        with params.to_module(actor) if self.loss.functional else contextlib.nullcontext():
+            dist = actor.get_dist(minibatch)
+        return -dist.log_prob(minibatch.get(self.config.guide_key)).mean()
 
     def state_dict(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}

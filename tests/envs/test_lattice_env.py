@@ -97,6 +97,20 @@ def test_target_jumps_put_each_new_target_one_jump_from_the_gaze(fort) -> None:
         make(fort, tables=True, target_jumps_deg=((60.0,),))
 
 
+def test_a_collected_batch_keeps_each_steps_target(fort) -> None:
+    """Every step of a rollout with retargets holds the target index of its own target (the
+    env replaces its index tensor rather than writing into one that past steps hold)."""
+    env = make(fort, tables=True, batch_size=4, episode_steps=12, retarget_steps=3,
+               target_offset_deg=(60.0, 30.0))  # fmt: skip
+    td = env.rollout(12, break_when_any_done=False)
+    lat = env.base_env.tables.lattice
+    d = td["target_direction"].double()
+    az, el = torch.atan2(d[..., 1], d[..., 0]), torch.asin(d[..., 2].clamp(-1, 1))
+    tex = td["view_index"] // lat.gazes
+    assert torch.equal(td["target_index"], lat.target_index(tex, az, el))
+    assert len(td["target_index"][0].unique()) > 1  # the targets did change
+
+
 def test_jumps_from_the_last_target_and_target_elevation_limits(fort) -> None:
     """With target_jumps_from_last=1 each new target is one jump from the last target wherever
     the eye went; target_elevation_limits_deg keeps every target inside its band."""

@@ -8,9 +8,10 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
 
-from eyerl.envs import make_search_env
+from eyerl.envs import ACTION_SETS, make_search_env
 from eyerl.models import PRESETS, make_eye_operator
 from eyerl.render import FovealPyramid
+from eyerl.rewards import GuideAction
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
 from eyerl.train.checkpoint import restore, rotation
 
@@ -175,3 +176,69 @@ def test_frame_minibatches_visit_every_step_once_per_pass() -> None:
     seen = [mb["step"] for mb in buffer]
     assert all(mb.ndim == 1 and len(mb) <= 5 for mb in seen)
     assert sorted(torch.cat(seen).tolist()) == list(range(24))
+
+
+class Privileged(nn.Module):
+    """A policy that reads the target's direction (what the teacher knows)."""
+
+    def __init__(self):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(5, 64), nn.Tanh(), nn.Linear(64, 9))
+
+    def forward(self, angles, direction):
+        return self.net(torch.cat((angles, direction), -1))
+
+
+def test_guide_loss_teaches_the_teachers_moves(panoramas_dir):
+    """With guide_coeff, a policy that can read where the target is comes to pick the
+    GuideAction teacher's moves; the guide loss is logged and falls."""
+    env, _, critic, _, _ = build(panoramas_dir)
+    env.append_transform(GuideAction(ACTION_SETS["paper"].deltas(), (-60.0, 60.0)))
+    torch.manual_seed(0)
+    actor = ProbabilisticActor(
+        TensorDictModule(
+            Privileged(), in_keys=["gaze_angles", "target_direction"], out_keys=["logits"]
+        ),
+        in_keys=["logits"],
+        distribution_class=torch.distributions.Categorical,
+        return_log_prob=True,
+        spec=env.action_spec,
+    )
+    collector = Collector(
+        env, actor, frames_per_batch=B * STEPS, total_frames=-1, reset_at_each_iter=True
+    )
+    cfg = PPOConfig(epochs=4, minibatch_episodes=1, lr=1e-2, guide_coeff=5.0)
+    learner = PPOLearner(actor, critic, cfg, total_iterations=40)
+    batches = iter(collector)
+
+    def agreement(batch) -> float:
+        with torch.no_grad():
+            logits = actor.module[0](batch.clone())["logits"]
+        return float((logits.argmax(-1) == batch["guide_action"]).float().mean())
+
+    held = next(batches)
+    before = agreement(held)
+    losses = [learner.update(next(batches))["loss_guide"] for _ in range(30)]
+    assert losses[-1] < 0.8 * losses[0]  # measured: 1.37 -> 0.88
+    assert agreement(held) > max(before + 0.2, 0.4)  # measured: 0.0 -> 0.56
+    collector.shutdown()
+
+
+def test_guide_action_is_the_move_toward_the_target():
+    from tensordict import TensorDict
+
+    acts = ACTION_SETS["paper"]
+    guide = GuideAction(acts.deltas(), (-60.0, 60.0))
+    deg = torch.deg2rad
+    gaze = torch.tensor([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    targets = deg(torch.tensor([[60.0, 0.0], [0.0, 0.0], [0.0, 40.0], [-30.0, 60.0]]))
+    from eyerl.render.geometry import gaze_direction
+
+    td = TensorDict(
+        {"gaze_angles": gaze, "target_direction": gaze_direction(targets[:, 0], targets[:, 1])},
+        batch_size=[4],
+    )
+    names = [acts.names[i] for i in guide._call(td)["guide_action"].tolist()]
+    # Left raises the azimuth; at the top limit (60 deg, here 1 rad = 57 deg) "up" stops there.
+    assert names[:3] == ["left 10", "stay", "up 10"]
+    assert names[3] in ("right 10", "up-right 10")
