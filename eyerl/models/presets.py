@@ -26,8 +26,7 @@
   3 crops at 64 px (4 x 4 tokens a level; 112 px costs 3x the table-building time), read by a
   memoryless eye through a "similarity" readout: each token's cosine similarity to the
   target's pooled feature, standardised over the step's tokens, by position, into a 2 x 256
-  MLP with the gaze token only (with the target token too, the eye learned where the training
-  scenes' targets lie, which held on no other scene). The comparison an attention eye has to
+  MLP with the gaze token only (docs/search.md). The comparison an attention eye has to
   discover from reward is its input, so it trains from a lattice feature table at thousands
   of frames per second (recipes/scene_search.py --preset cpu-search);
 - "tiny": a random tiny ViT over 2 x 32 crops, width 32: for tests ("tiny-search": with the

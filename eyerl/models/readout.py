@@ -76,9 +76,8 @@ class FlatReadoutConfig:
         backbone's tokens spread by ~0.1 around a scene-dependent level, so raw they reach the
         MLP at a tenth of the scale of its other inputs and shift from scene to scene.
     base_tokens: which of the stream's non-image tokens ("gaze", "proprio", "target") the MLP
-        reads besides the image features. A search eye trained on a few scenes memorises them
-        through the target token (which way each training target lies); without it, it reads
-        the comparison only, which holds on scenes it never saw.
+        reads besides the image features (a search eye may read the comparison and the gaze
+        only).
     """
 
     mode: ReadoutMode = "head"
