@@ -13,7 +13,8 @@ from eyerl.hardware.gimbal import AxisConfig, Gimbal, GimbalConfig
 from eyerl.hardware.motor_sim import SimulatedMotors
 
 WATCHDOG = 0.15  # s
-REPLY_TIMEOUT = 0.05  # s; generous, so a loaded 2-core CI machine does not fault by itself
+REPLY_TIMEOUT = 0.08  # s; generous: on a loaded 2-core CI machine replies took 20-50+ ms (below the
+# 0.1 s delay the fault tests inject, so those still time out)
 CONFIG = GimbalConfig(
     azimuth=AxisConfig(sign=-1, zero_offset=0.3, min_angle=-1.0, max_angle=1.0, max_rate=3.0),
     elevation=AxisConfig(sign=1, zero_offset=-0.2, min_angle=-0.6, max_angle=0.6, max_rate=2.0),
