@@ -520,6 +520,17 @@ def latency(check: Check, budget: float) -> dict[str, Any]:
 # (f) ------------------------------------------------------------------------------------------
 
 
+def _figure_or_error(measure: Callable[[], float], digits: int) -> float | str:
+    """``measure()`` rounded, or the error it raised as one short line (one option that fails
+    on this device must not hide the others); the time limit still stops the part."""
+    try:
+        return round(measure(), digits)
+    except TimeUp:
+        raise
+    except Exception as error:
+        return f"error: {type(error).__name__}: {error}"[:300]
+
+
 def _collector_frames_per_s(env, policy, frames: int, check: Check, **options: Any) -> float:
     from torchrl.collectors import Collector
 
@@ -562,13 +573,9 @@ def compilation(check: Check, budget: float) -> dict[str, Any]:
         }
     out: dict[str, Any] = {"collector_frames_per_s": {}, "batch": b}
     for name, options in modes.items():
-        try:
-            fps = _collector_frames_per_s(env, actor, b * t, check, **options)
-            out["collector_frames_per_s"][name] = round(fps, 1)
-        except TimeUp:
-            raise
-        except Exception as error:
-            out["collector_frames_per_s"][name] = f"error: {type(error).__name__}: {error}"[:300]
+        out["collector_frames_per_s"][name] = _figure_or_error(
+            lambda o=options: _collector_frames_per_s(env, actor, b * t, check, **o), 1
+        )
         log(f"  collector {name}: {out['collector_frames_per_s'][name]}")
 
     # The update's cost: a sequence-mode forward + backward of eye and hand on cached features.
@@ -591,13 +598,9 @@ def compilation(check: Check, budget: float) -> dict[str, Any]:
         steps["torch.compile"] = torch.compile(fort.sequence)
     out["update_step_ms"] = {}
     for name, forward in steps.items():
-        try:
-            ms = 1e3 * timed(lambda f=forward: train_step(f), 2 if quick else 10, dev, check)
-            out["update_step_ms"][name] = round(ms, 2)
-        except TimeUp:
-            raise
-        except Exception as error:
-            out["update_step_ms"][name] = f"error: {type(error).__name__}: {error}"[:300]
+        out["update_step_ms"][name] = _figure_or_error(
+            lambda f=forward: 1e3 * timed(lambda: train_step(f), 2 if quick else 10, dev, check), 2
+        )
         log(f"  update step {name}: {out['update_step_ms'][name]}")
     out["keep_on"] = keep_on(out)
     return out
