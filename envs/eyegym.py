@@ -612,7 +612,7 @@ class EyeGym(EnvBase):
 
     def _jump(self, last: Tensor) -> Tensor:
         """(n, 2) new targets: ``last`` (n, 2) rad moved by one of ``target_jumps_deg`` each,
-        the elevation step reversed where it would leave the eye's limits."""
+        the elevation step reversed where it would leave the target band."""
         jumps = torch.deg2rad(torch.tensor(self.config.target_jumps_deg, dtype=torch.float64))
         pick = jumps[torch.randint(len(jumps), (len(last),), generator=self.rng)]
         lo, hi = self._target_elevations()
