@@ -181,6 +181,10 @@ class FeatureTables:
             self.targets[target_index.to(self.targets.device)].float(),
         )
 
+    def lookup_targets(self, target_index: Int[Tensor, " n"]) -> Float[Tensor, "n C"]:
+        """float32 pooled features of the targets at these rows."""
+        return self.targets[target_index.to(self.targets.device)].float()
+
     def to(self, device: torch.device | str) -> FeatureTables:
         return FeatureTables(self.lattice, self.views.to(device), self.targets.to(device))
 

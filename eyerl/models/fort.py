@@ -118,6 +118,11 @@ class FoRTConfig:
         return FoRT(self)
 
 
+def readout_inputs_key(stream: str) -> str:
+    """The tensordict key of a stream's precomputed readout inputs (:meth:`FoRT.readout_inputs`)."""
+    return f"{stream}_readout_inputs"
+
+
 class Stream(nn.Module):
     """One transformer over M = n_base + Q non-image tokens per step, reading the step's image
     tokens; n_base = 3 (gaze, proprio, target), plus 1 with a "token" readout.
@@ -184,18 +189,28 @@ class Stream(nn.Module):
 
     def read(
         self,
-        features: Float[Tensor, "n L G2 C"],
+        features: Float[Tensor, "n L G2 C"] | None,
         base: Float[Tensor, "*B 3 D"],
         gaze: Float[Tensor, "*B 3"] | None = None,
         target: Float[Tensor, "*B C"] | None = None,
+        image_inputs: Float[Tensor, "*B K"] | None = None,
     ) -> Float[Tensor, "*B D"]:
-        """The readout's (D,) vector per step; n = prod(*B) steps, in ``base``'s order."""
+        """The readout's (D,) vector per step; n = prod(*B) steps, in ``base``'s order
+        (``image_inputs``: the readout's precomputed parameter-free inputs, if any)."""
         assert self.readout is not None
         lead = base.shape[:-2]
         flat_gaze = None if gaze is None else gaze.reshape(-1, 3)
         flat_target = None if target is None else target.reshape(-1, target.shape[-1])
         flat_base = base.reshape(-1, *base.shape[-2:])
-        return self.readout(features, flat_base, flat_gaze, flat_target).view(*lead, -1)
+        flat_inputs = None if image_inputs is None else image_inputs.reshape(len(flat_base), -1)
+        return self.readout(features, flat_base, flat_gaze, flat_target, flat_inputs).view(
+            *lead, -1
+        )
+
+    @property
+    def precomputable(self) -> bool:
+        """True when the stream is memoryless and its readout's inputs are parameter-free."""
+        return self.skips_blocks and self.readout is not None and self.readout.precomputable
 
     def inputs(self, base: Float[Tensor, "*B n_base D"]) -> Float[Tensor, "*B M D"]:
         q = self.query.expand(*base.shape[:-2], self.n_queries, -1)
@@ -344,7 +359,7 @@ class FoRT(nn.Module):
         name: str,
         obs: TensorDictBase,
         target: Tensor | None,
-        feats: Tensor,
+        feats: Tensor | None,
     ) -> Tensor:
         """The stream's non-image tokens (..., n_base, D); with a "head" readout, its output
         (..., D) instead (normalised by the stream's final LayerNorm)."""
@@ -352,7 +367,9 @@ class FoRT(nn.Module):
         base = self._base(obs, getattr(self.config, name), target)
         if stream.readout_mode is None:
             return base
-        r = stream.read(feats, base, obs.get("gaze"), target)
+        r = stream.read(
+            feats, base, obs.get("gaze"), target, obs.get(readout_inputs_key(name), None)
+        )
         if stream.skips_blocks:
             return stream.norm(r)
         return torch.cat((base, r.unsqueeze(-2)), -2)
@@ -365,6 +382,30 @@ class FoRT(nn.Module):
     def _needs_images(self, streams: tuple[str, ...]) -> bool:
         return any(not getattr(self, name).skips_blocks for name in streams)
 
+    def _reads_features(self, obs: TensorDictBase, streams: tuple[str, ...]) -> bool:
+        """False only when every stream reads precomputed readout inputs from ``obs``."""
+        return self._needs_images(streams) or any(
+            readout_inputs_key(name) not in obs.keys() for name in streams
+        )
+
+    def readout_inputs(
+        self, obs: TensorDictBase, name: str, target: Tensor | None = None
+    ) -> Float[Tensor, "n K"]:
+        """The parameter-free inputs of stream ``name``'s readout for the n steps of ``obs``
+        (any batch shape, flattened; ``target``: the steps' pooled target features (n, C),
+        else read from "target_features"), for :func:`readout_inputs_key`: steps whose
+        tensordict holds them skip their features (a lookup and comparison) on every later
+        pass over them."""
+        stream: Stream = getattr(self, name)
+        if not stream.precomputable:
+            raise ValueError(f"FoRT: the {name} stream's readout inputs are not parameter-free")
+        assert stream.readout is not None
+        n = obs.numel()
+        if target is None and "target_features" in obs.keys():
+            target = obs.get("target_features")
+        flat_target = None if target is None else target.reshape(n, -1)
+        return stream.readout.image_inputs(self._features(obs, n), flat_target)
+
     # -- the two modes ------------------------------------------------------------------------
 
     def sequence(
@@ -373,14 +414,16 @@ class FoRT(nn.Module):
         """(B, T) observations -> "eye_hidden" (B,T,D), "logits" (B,T,n), "state_value" (B,T,1)
         and/or "hand_chunk" (B,T,K,J)."""
         b, t = obs.get("gaze").shape[:2]
-        feats = self._features(obs, b * t)
-        images = self.tokens.image(feats) if self._needs_images(streams) else None
+        feats = self._features(obs, b * t) if self._reads_features(obs, streams) else None
+        images = (
+            None if feats is None or not self._needs_images(streams) else self.tokens.image(feats)
+        )
         is_init = (
             obs.get("is_init").reshape(b, t)
             if "is_init" in obs.keys()
             else torch.zeros(b, t, dtype=torch.bool)
         )
-        is_init = is_init.to(feats.device)
+        is_init = is_init.to(obs.get("gaze").device)
         target = self._sequence_target(obs, is_init)
         out: dict[str, Tensor] = {}
         for name in streams:
@@ -437,8 +480,10 @@ class FoRT(nn.Module):
             init = obs.get("is_init").reshape(b).to(dev)
         keep = ~init
         target = self._step_target(obs, state, init)
-        feats = self._features(obs, b)
-        images = self.tokens.image(feats) if self._needs_images(streams) else None
+        feats = self._features(obs, b) if self._reads_features(obs, streams) else None
+        images = (
+            None if feats is None or not self._needs_images(streams) else self.tokens.image(feats)
+        )
         out: dict[str, Tensor] = {}
         for name in streams:
             stream: Stream = getattr(self, name)

@@ -25,7 +25,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import Tensor
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
 
-from eyerl.models.fort import FoRT, StepState
+from eyerl.models.fort import FoRT, StepState, readout_inputs_key
 
 OBSERVATION_KEYS = ["pyramid", "gaze", "proprio", "target_view", "is_init"]
 TABLE_KEYS = ["view_index", "target_index", "gaze", "proprio", "is_init"]
@@ -37,6 +37,10 @@ class FeatureLookup(Protocol):
 
     def lookup(self, view_index: Tensor, target_index: Tensor) -> tuple[Tensor, Tensor]:
         """(n,) rows -> view tokens (n, L, G2, C) and pooled target features (n, C), float32."""
+        ...
+
+    def lookup_targets(self, target_index: Tensor) -> Tensor:
+        """(n,) rows -> pooled target features (n, C), float32."""
         ...
 
 
@@ -78,6 +82,13 @@ class FoRTTrunk(TensorDictModuleBase):
             self.in_keys = list(TABLE_KEYS)
         else:
             self.in_keys = ["pyramid_features", *keys[1:]] if precomputed_features else keys
+        # Memoryless streams with parameter-free readout inputs (the "similarity" eye) take
+        # them precomputed where a batch holds them (:meth:`prepare`); GAE selects in_keys.
+        self.precomputable = self.memoryless and all(
+            getattr(fort, s).precomputable for s in streams
+        )
+        if self.precomputable:
+            self.in_keys = [*self.in_keys, *(readout_inputs_key(s) for s in streams)]
         self.out_keys = [STREAM_KEYS[s] for s in streams]
         self.state: StepState | None = None
 
@@ -85,16 +96,44 @@ class FoRTTrunk(TensorDictModuleBase):
         """Forget the step-mode memory (the next step starts fresh in every row)."""
         self.state = None
 
+    def prepare(self, batch: TensorDictBase) -> TensorDictBase:
+        """Write the streams' parameter-free readout inputs into a collected ``batch`` and its
+        "next" (in place; a no-op unless :attr:`precomputable`), so that GAE's value pass and
+        every PPO epoch read them instead of looking up and comparing features again."""
+        if not self.precomputable:
+            return batch
+        for part in (batch, batch.get("next")):
+            flat = part.reshape(-1)
+            chunks: dict[str, list[Tensor]] = {s: [] for s in self.streams}
+            with torch.no_grad():
+                for start in range(0, flat.shape[0], self.chunk):
+                    obs = flat[start : start + self.chunk]
+                    if self.tables is not None:
+                        obs = self._lookup(obs)
+                    for name in self.streams:
+                        chunks[name].append(self.fort.readout_inputs(obs, name))
+            for name, parts in chunks.items():
+                value = torch.cat(parts)
+                part.set(readout_inputs_key(name), value.reshape(*part.batch_size, -1))
+        return batch
+
     def _lookup(self, tensordict: TensorDictBase) -> TensorDictBase:
         """A shallow copy with "pyramid_features" and "target_features" from the tables (the
-        caller's tensordict, e.g. a collected batch, never stores them)."""
+        caller's tensordict, e.g. a collected batch, never stores them); only the targets'
+        where the readout inputs are precomputed."""
         assert self.tables is not None
         obs = tensordict.copy()
         lead = tensordict.batch_size
-        feats, target = self.tables.lookup(
-            tensordict.get("view_index").reshape(-1), tensordict.get("target_index").reshape(-1)
-        )
-        obs.set("pyramid_features", feats.reshape(*lead, *feats.shape[1:]))
+        target_index = tensordict.get("target_index").reshape(-1)
+        if self.precomputable and all(
+            readout_inputs_key(s) in tensordict.keys() for s in self.streams
+        ):
+            target = self.tables.lookup_targets(target_index)
+        else:
+            feats, target = self.tables.lookup(
+                tensordict.get("view_index").reshape(-1), target_index
+            )
+            obs.set("pyramid_features", feats.reshape(*lead, *feats.shape[1:]))
         obs.set("target_features", target.reshape(*lead, target.shape[-1]))
         return obs
 

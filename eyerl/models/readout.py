@@ -184,22 +184,46 @@ class FlatReadout(nn.Module):
         layers.append(nn.Linear(n_in, width))
         self.mlp = nn.Sequential(*layers)
 
+    @property
+    def precomputable(self) -> bool:
+        """True when the MLP's image inputs have no parameters (``inputs="similarity"``): they
+        can then be computed once per collected batch (:meth:`image_inputs`) and passed to
+        every later forward, instead of looking features up and comparing them again."""
+        return self.similarity
+
+    def image_inputs(
+        self, features: Float[Tensor, "n L G2 C"], target: Float[Tensor, "n C"] | None
+    ) -> Float[Tensor, "n K"]:
+        """The parameter-free image inputs of a ``precomputable`` readout: the similarities
+        of the chosen levels, flattened (K = levels * G2 * 2)."""
+        if not self.similarity:
+            raise ValueError("FlatReadout: only inputs='similarity' has parameter-free inputs")
+        if target is None:
+            raise ValueError("FlatReadout: inputs='similarity' needs a target (target_view)")
+        chosen = features.index_select(1, self.levels)
+        return target_similarity(chosen, target, standardise=self.config.standardise).flatten(1)
+
     def forward(
         self,
-        features: Float[Tensor, "n L G2 C"],
+        features: Float[Tensor, "n L G2 C"] | None,
         base: Float[Tensor, "n M D"],
         gaze: Float[Tensor, "n 3"] | None = None,
         target: Float[Tensor, "n C"] | None = None,
+        image_inputs: Float[Tensor, "n K"] | None = None,
     ) -> Float[Tensor, "n D"]:
         """``features`` the step's raw backbone tokens, ``base`` its M non-image tokens,
         ``gaze`` its unit world gaze direction (needed by ``inputs="world"``), ``target`` its
-        pooled target feature (needed by ``inputs="similarity"``)."""
-        chosen = features.index_select(1, self.levels)
+        pooled target feature (needed by ``inputs="similarity"``); ``image_inputs`` the output
+        of :meth:`image_inputs` where already computed (``features`` is then not read)."""
         if self.similarity:
-            if target is None:
-                raise ValueError("FlatReadout: inputs='similarity' needs a target (target_view)")
-            x = target_similarity(chosen, target, standardise=self.config.standardise)
-            return self.mlp(torch.cat((x.flatten(1), self._base(base)), -1))
+            if image_inputs is None:
+                if features is None:
+                    raise ValueError("FlatReadout: needs features or precomputed image_inputs")
+                image_inputs = self.image_inputs(features, target)
+            return self.mlp(torch.cat((image_inputs, self._base(base)), -1))
+        if features is None:
+            raise ValueError(f"FlatReadout: inputs={self.config.inputs!r} needs the features")
+        chosen = features.index_select(1, self.levels)
         assert self.proj is not None
         x = self.proj(self.norm(chosen))  # (n, L', G2, P)
         if self.world:

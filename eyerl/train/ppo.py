@@ -137,7 +137,9 @@ class PPOLearner:
         trunk: a module shared by actor and critic, run once per minibatch (with grad) before
             the loss; ``actor`` and ``critic`` are then the heads reading its output. Without
             it, an actor and critic that share a trunk each run it, doubling the cost of the
-            update. :meth:`shared` builds this from an ``ActorValueOperator``.
+            update. :meth:`shared` builds this from an ``ActorValueOperator``. A trunk with a
+            ``prepare(batch)`` method (:class:`eyerl.models.policy.FoRTTrunk`) has it called
+            once per batch, before GAE, to compute inputs that no parameter changes.
     """
 
     def __init__(
@@ -201,6 +203,9 @@ class PPOLearner:
             raise ValueError(
                 f"PPOLearner.update: expected a [B, T] batch, got batch_size {tuple(batch.batch_size)}"
             )
+        prepare = getattr(self.trunk, "prepare", None)
+        if prepare is not None:  # per-batch constant inputs, computed once (FoRTTrunk.prepare)
+            prepare(batch)
         with torch.no_grad():
             self.advantage(batch)
         if cfg.minibatch_frames:

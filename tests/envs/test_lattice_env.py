@@ -183,3 +183,56 @@ def test_lattice_tables_refuse_settings_off_the_lattice(fort) -> None:
         make(fort, tables=True, target_fov_deg=(10.0, 65.0))
     with pytest.raises(ValueError, match="elevation limits"):
         make(fort, tables=True, elevation_limits_deg=(-50.0, 50.0))
+
+
+def test_prepared_readout_inputs_give_the_same_update_without_a_view_lookup(fort) -> None:
+    """FoRTTrunk.prepare computes the similarity eye's parameter-free inputs once per batch;
+    a PPO update on the prepared batch equals the unprepared one, and its passes (GAE, epochs)
+    look no view features up."""
+    from torchrl.collectors import Collector
+
+    from eyerl.models.fort import readout_inputs_key
+    from eyerl.train import PPOConfig, PPOLearner
+
+    env = make(fort, tables=True, episode_steps=6, retarget_steps=3)
+    tables = env.base_env.tables
+    torch.manual_seed(0)
+    collector = Collector(
+        env, make_eye_operator(fort, tables=tables).get_policy_operator(), frames_per_batch=24,
+        total_frames=-1, reset_at_each_iter=True,
+    )  # fmt: skip
+    batch = next(iter(collector)).reshape(4, 6)
+    collector.shutdown()
+    key = readout_inputs_key("eye")
+    assert key not in batch.keys()
+    cfg = PPOConfig(epochs=2, minibatch_frames=8, lr=1e-2)
+    results, view_lookups = [], []
+    for prepare in (False, True):
+        model = CFG.setup()
+        model.load_state_dict(fort.state_dict())
+        op = make_eye_operator(model, tables=tables)
+        learner = PPOLearner.shared(op, cfg, total_iterations=2)
+        trunk = learner.trunk
+        if not prepare:
+            trunk.prepare = None  # the learner then skips it
+        calls = [0]
+        lookup = tables.lookup
+
+        def counting(*args, lookup=lookup, calls=calls):
+            calls[0] += 1
+            return lookup(*args)
+
+        tables.lookup = counting
+        torch.manual_seed(1)
+        try:
+            learner.update(b := batch.clone())
+        finally:
+            tables.lookup = lookup
+        view_lookups.append(calls[0])
+        results.append(torch.cat([p.detach().flatten() for p in model.parameters()]))
+        if prepare:
+            k = CFG.pyramid.levels * fort.backbone.grid**2 * 2  # (level, token) x (s, s - max)
+            assert b[key].shape == b["next", key].shape == (4, 6, k)
+    assert view_lookups[0] > 0
+    assert view_lookups[1] == 2  # once for the batch's steps and once for "next", then never
+    torch.testing.assert_close(results[1], results[0], rtol=0, atol=0)
