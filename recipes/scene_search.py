@@ -81,6 +81,9 @@ class SearchConfig:
     """The paper's truncated distance, or the released code's clamp(1 - angle / 50 deg)."""
     match_bonus: float = 0.0
     """Added to the reward on the step that ends a target's turn with it in view (0: the paper's)."""
+    guide_visible_deg: float | None = None
+    """With --ppo.guide-coeff: guide only steps whose target lies within this angle (deg) of the
+    gaze, i.e. in sight (None: every step)."""
     model: str = "cpu-demo"
     """FoRT preset (eyerl.models.PRESETS; its pyramid is the env's)."""
     random_backbone: bool = False
@@ -234,7 +237,7 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
         env.append_transform(PyramidFeatures(bb, bb.grid * bb.grid, bb.channels))
     if cfg.ppo.guide_coeff:  # the teacher's move toward the target, for the guide loss
         deltas = ACTION_SETS[cfg.action_set].deltas()
-        env.append_transform(GuideAction(deltas, cfg.elevation_limits_deg))
+        env.append_transform(GuideAction(deltas, cfg.elevation_limits_deg, cfg.guide_visible_deg))
     return env
 
 

@@ -10,7 +10,7 @@ import math
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Categorical
+from torchrl.data import Bounded, Categorical
 from torchrl.envs import Transform
 
 from eyerl.render.cameras import Camera
@@ -79,16 +79,31 @@ class GuideAction(Transform):
     ("stay", index 0, where no move gets closer). Privileged: it reads the target's true
     direction, so it is a training signal (``PPOConfig.guide_coeff``), never a policy input.
 
+    With ``visible_deg`` it also writes "guide_weight" (B,) float: 1 where the target lies
+    within ``visible_deg`` of the gaze (where the eye can see it), else 0, so the guide loss
+    teaches the move only where the student could know it. Where the target is out of sight
+    the teacher's move depends on what the eye cannot see, and imitating it teaches dithering
+    between the two sides; PPO alone then has to find a search pattern.
+
     Args:
         deltas: (n, 2) the action set's (delta azimuth, delta elevation), rad
             (:meth:`eyerl.envs.actions.EyeActionSet.deltas`).
         elevation_limits_deg: the eye's (min, max) elevation; moves past them stop there.
+        visible_deg: None (guide every step), or the angle from the gaze within which the
+            target counts as visible (e.g. half the eye's full-view diagonal).
     """
 
-    def __init__(self, deltas: torch.Tensor, elevation_limits_deg: tuple[float, float]):
-        super().__init__(in_keys=["gaze_angles", "target_direction"], out_keys=["guide_action"])
+    def __init__(
+        self,
+        deltas: torch.Tensor,
+        elevation_limits_deg: tuple[float, float],
+        visible_deg: float | None = None,
+    ):
+        out = ["guide_action"] if visible_deg is None else ["guide_action", "guide_weight"]
+        super().__init__(in_keys=["gaze_angles", "target_direction"], out_keys=out)
         self.register_buffer("deltas", deltas.detach().float().clone())
         self.limits = tuple(math.radians(x) for x in elevation_limits_deg)
+        self.visible_cos = None if visible_deg is None else math.cos(math.radians(visible_deg))
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         angles = next_tensordict["gaze_angles"]  # (..., 2)
@@ -99,6 +114,9 @@ class GuideAction(Transform):
         gaze = gaze_direction(az, el)
         cos = (gaze * target[..., None, :]).sum(-1)  # (..., n); argmax: first (stay) on ties
         next_tensordict["guide_action"] = cos.argmax(-1)
+        if self.visible_cos is not None:
+            now = (gaze_direction(angles[..., 0], angles[..., 1]) * target).sum(-1)
+            next_tensordict["guide_weight"] = (now >= self.visible_cos).to(torch.float32)
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
@@ -108,4 +126,8 @@ class GuideAction(Transform):
         observation_spec["guide_action"] = Categorical(
             len(self.deltas), shape=observation_spec.shape, device=observation_spec.device
         )
+        if self.visible_cos is not None:
+            observation_spec["guide_weight"] = Bounded(
+                0.0, 1.0, shape=observation_spec.shape, device=observation_spec.device
+            )
         return observation_spec

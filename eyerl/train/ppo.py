@@ -92,6 +92,8 @@ class PPOConfig:
             ``guide_key`` actions (a privileged teacher's, e.g. :class:`eyerl.rewards.GuideAction`:
             the move toward the target) under the policy, added to PPO's (0: PPO alone).
         guide_key: the batch key holding the teacher's actions.
+        guide_weight_key: where the batch holds this key (e.g. GuideAction's "guide_weight":
+            1 where the target is in sight), the guide loss is the weighted mean over steps.
     """
 
     gamma: float = 0.99
@@ -111,6 +113,7 @@ class PPOConfig:
     loss_mask_key: str | None = None
     guide_coeff: float = 0.0
     guide_key: str = "guide_action"
+    guide_weight_key: str = "guide_weight"
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.minibatch_episodes < 1 or self.minibatch_frames < 0:
@@ -250,7 +253,12 @@ class PPOLearner:
         params = self.loss.actor_network_params
         with params.to_module(actor) if self.loss.functional else contextlib.nullcontext():
             dist = actor.get_dist(minibatch)
-        return -dist.log_prob(minibatch.get(self.config.guide_key)).mean()
+        nll = -dist.log_prob(minibatch.get(self.config.guide_key))
+        weight = minibatch.get(self.config.guide_weight_key, None)
+        if weight is None:
+            return nll.mean()
+        weight = weight.reshape(nll.shape).to(nll.dtype)
+        return (weight * nll).sum() / weight.sum().clamp_min(1.0)
 
     def state_dict(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}

@@ -242,3 +242,37 @@ def test_guide_action_is_the_move_toward_the_target():
     # Left raises the azimuth; at the top limit (60 deg, here 1 rad = 57 deg) "up" stops there.
     assert names[:3] == ["left 10", "stay", "up 10"]
     assert names[3] in ("right 10", "up-right 10")
+
+
+def test_guide_weight_marks_targets_in_sight_and_weights_the_guide_loss(panoramas_dir):
+    from tensordict import TensorDict
+
+    from eyerl.render.geometry import gaze_direction
+
+    guide = GuideAction(ACTION_SETS["paper"].deltas(), (-60.0, 60.0), visible_deg=50.0)
+    away = torch.deg2rad(torch.tensor([[10.0, 0.0], [49.0, 0.0], [51.0, 0.0], [180.0, 0.0]]))
+    td = TensorDict(
+        {
+            "gaze_angles": torch.zeros(4, 2),
+            "target_direction": gaze_direction(away[:, 0], away[:, 1]),
+        },
+        batch_size=[4],
+    )
+    assert guide._call(td)["guide_weight"].tolist() == [1.0, 1.0, 0.0, 0.0]
+    # The loss is the mean over weighted steps: zero weight everywhere gives no guide loss.
+    env, _, critic, _, _ = build(panoramas_dir)
+    env.append_transform(GuideAction(ACTION_SETS["paper"].deltas(), (-60.0, 60.0), 50.0))
+    actor = ProbabilisticActor(
+        TensorDictModule(
+            Privileged(), in_keys=["gaze_angles", "target_direction"], out_keys=["logits"]
+        ),
+        in_keys=["logits"], distribution_class=torch.distributions.Categorical,
+        return_log_prob=True, spec=env.action_spec,
+    )  # fmt: skip
+    with torch.no_grad():
+        batch = env.rollout(STEPS, actor, break_when_any_done=False)
+    assert "guide_weight" in batch.keys()
+    learner = PPOLearner(actor, critic, PPOConfig(epochs=1, guide_coeff=1.0), total_iterations=1)
+    full = float(learner._guide_loss(batch))
+    batch["guide_weight"] = torch.zeros_like(batch["guide_weight"])
+    assert full > 0 and float(learner._guide_loss(batch)) == 0.0
