@@ -147,6 +147,11 @@ class EyeGymConfig:
             elevation limits. (min, max) deg: within these. Targets drawn near the gaze are held
             to the band by reflection at its edges (a clamp would pile them up there, and an eye
             that learns where targets lie would follow; the evaluation's grid spans +-45 deg).
+        start_away_deg: None (default), or (min, max) deg for object search: each episode
+            starts looking away from its object, the azimuth offset uniform in +-[min, max]
+            (a random side; elevation as ``dynamics.start_elevation_deg``), as the object-search
+            protocol starts (eyerl.eval.object_search: 70-150), snapped to the lattice unless
+            ``dynamics.continuous_start``.
         sprite_radius_deg: angular radius range of pasted objects.
         pasted_per_panorama: how many sprite placements are baked per panorama (a pool drawn
             from at each reset; each costs one prepared texture in memory).
@@ -166,6 +171,7 @@ class EyeGymConfig:
     target_jumps_deg: tuple[tuple[float, float], ...] = ()
     target_jumps_from_last: float = 0.0
     target_elevation_limits_deg: tuple[float, float] | None = None
+    start_away_deg: tuple[float, float] | None = None
     sprite_radius_deg: tuple[float, float] = (4.0, 8.0)
     pasted_per_panorama: int = 4
     demos: DemoModeConfig = field(default_factory=DemoModeConfig)
@@ -192,6 +198,14 @@ class EyeGymConfig:
             raise ValueError(
                 f"EyeGymConfig: target_jumps_deg must be (azimuth, elevation) pairs, got "
                 f"{self.target_jumps_deg}"
+            )
+        if self.start_away_deg is not None and (
+            self.task != "object_search"
+            or not 0 <= self.start_away_deg[0] <= self.start_away_deg[1] <= 180
+        ):
+            raise ValueError(
+                f"EyeGymConfig: start_away_deg needs task='object_search' and 0 <= min <= max "
+                f"<= 180, got {self.start_away_deg} with task {self.task!r}"
             )
         if not 0.0 <= self.target_jumps_from_last <= 1.0:
             raise ValueError(
@@ -508,7 +522,20 @@ class EyeGym(EnvBase):
             if self.demos is None:
                 tex, angles, radius, fov = self._draw_targets(len(rows), torch.stack((az, el), -1))
                 self._place_targets(rows, tex, angles, radius, fov)
+                if self.config.start_away_deg is not None:
+                    s["azimuth"][rows], s["elevation"][rows] = self._away_from(angles)
         return self._observe(torch.zeros(n, 1, dtype=torch.bool))
+
+    def _away_from(self, targets: Tensor) -> tuple[Tensor, Tensor]:
+        """Start gazes looking away from ``targets`` (n, 2) rad (``start_away_deg``)."""
+        cfg, dyn = self.config, self.config.dynamics
+        assert cfg.start_away_deg is not None
+        lo, hi = (math.radians(x) for x in cfg.start_away_deg)
+        u = torch.rand(len(targets), 3, generator=self.rng, dtype=torch.float64)
+        side = torch.where(u[:, 2] < 0.5, -1.0, 1.0).double()
+        az = wrap_angle(targets[:, 0].double() + side * (lo + u[:, 0] * (hi - lo)))
+        el = (2 * u[:, 1] - 1) * math.radians(dyn.start_elevation_deg)
+        return self._clamp_gaze(az, el)  # snapped to the lattice unless continuous_start
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         s = self._state

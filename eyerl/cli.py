@@ -11,6 +11,7 @@
     eyerl dataset import-lerobot SRC --out DST [--video-key K] [--state-key K]
     eyerl dataset synth --background PANO_OR_VIDEO --task reach --episodes N --seed S --out DIR
     eyerl view [--panorama PATH] [--data DATASET_DIR] [--checkpoint RUN_DIR] [--port N] [--host ADDR]
+    eyerl view --untrained        # an untrained --model preset (default: the shipped trained eye)
 
 Degrees at the command line; everything inside is radians (docs/conventions.md).
 """
@@ -321,7 +322,11 @@ class ViewCommand:
     data: Path | None = None
     """A demo dataset folder: demo mode (the video plays, the UR5e follows the demo)."""
     checkpoint: Path | None = None
-    """A run directory (or a folder of them, or one checkpoint); without it an untrained policy runs."""
+    """A run directory (or a folder of them, one checkpoint, or an eye file); without it, search
+    mode runs the trained eye that ships with eyerl (docs/pretrained.md) and demo mode an
+    untrained policy."""
+    untrained: bool = False
+    """Run an untrained ``--model`` preset instead of the shipped eye."""
     model: Literal["cpu-demo", "tiny", "paper", "release", "no-fovea"] = "cpu-demo"
     """FoRT preset of the untrained policy."""
     port: int = 8080
@@ -332,11 +337,15 @@ class ViewCommand:
     """Start paused."""
 
     def config(self) -> ViewerConfig:
+        from eyerl.train.pretrained import pretrained_eye
         from eyerl.viewer import SessionConfig, ViewerConfig
 
         session = SessionConfig(panorama=self.panorama, data=self.data, model=self.model)
+        checkpoint = self.checkpoint
+        if checkpoint is None and self.data is None and not self.untrained:
+            checkpoint = pretrained_eye()
         return ViewerConfig(
-            session=session, checkpoint=self.checkpoint, port=self.port,
+            session=session, checkpoint=checkpoint, port=self.port,
             host=self.host or "127.0.0.1", allow_remote=self.host is not None,
             play_on_start=not self.paused,
         )  # fmt: skip

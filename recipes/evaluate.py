@@ -59,9 +59,8 @@ from eyerl.eval import (
 )
 from eyerl.eval.video import write_search_rollout
 from eyerl.models import make_eye_operator
-from eyerl.train.checkpoint import latest
 from eyerl.train.features import PyramidFeatures
-from eyerl.train.loading import load_fort
+from eyerl.train.loading import checkpoint_name, load_fort
 from eyerl.train.preflight import check_positive
 from eyerl.train.rundir import claim_run_dir
 from eyerl.train.tables import search_lattice, table_builder
@@ -166,7 +165,7 @@ def scene_search(cfg: SceneSearchEval) -> dict[str, dict]:
         "protocol": dataclasses.asdict(protocol),
         "sets": {name: [str(f) for f in files] for name, files in sets.items()},
         "seeds": cfg.seeds,
-        "checkpoint": str(latest(cfg.checkpoint)),
+        "checkpoint": checkpoint_name(cfg.checkpoint),
     }
     write_set_results(cfg.out, tables, meta)
     if cfg.video is not None:
@@ -284,7 +283,7 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
         "sets": {name: [str(f) for f in files] for name, files in sets.items()},
         "seeds": cfg.seeds,
         "trials_per_seed": {name: cfg.trials * len(files) for name, files in sets.items()},
-        "checkpoint": str(latest(cfg.checkpoint)),
+        "checkpoint": checkpoint_name(cfg.checkpoint),
     }
     write_set_results(cfg.out, tables, meta)
     return tables

@@ -81,6 +81,9 @@ class SearchConfig:
     """The paper's truncated distance, or the released code's clamp(1 - angle / 50 deg)."""
     match_bonus: float = 0.0
     """Added to the reward on the step that ends a target's turn with it in view (0: the paper's)."""
+    start_away_deg: tuple[float, float] | None = None
+    """Object search: start each episode looking away from the object, this many degrees of
+    azimuth off (min, max) to either side (the protocol's 70-150; None: anywhere)."""
     guide_visible_deg: float | None = None
     """With --ppo.guide-coeff: guide only steps whose target lies within this angle (deg) of the
     gaze, i.e. in sight (None: every step)."""
@@ -146,7 +149,7 @@ class SearchConfig:
 
 _BASE = SearchConfig()
 _SEARCH = dataclasses.replace(
-    _BASE, model="cpu-search", scenes="train", batch_size=128, episode_steps=100, iterations=80,
+    _BASE, model="cpu-search", scenes="train", batch_size=128, episode_steps=100, iterations=120,
     target_fov_deg=(40.0, 40.0), target_offset_deg=(75.0, 40.0), retarget_steps=20, tables=True,
     target_jumps_deg=((60.0, 0.0), (-60.0, 0.0)) * 2 + ((0.0, 30.0), (0.0, -30.0)),
     target_elevation_limits_deg=(-45.0, 45.0),
@@ -230,7 +233,7 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
         target_jumps_deg=cfg.target_jumps_deg, target_jumps_from_last=cfg.target_jumps_from_last,
         target_elevation_limits_deg=cfg.target_elevation_limits_deg,
         target_fov_deg=cfg.target_fov_deg, match_bonus=cfg.match_bonus, tables=tables,
-        elevation_limits_deg=cfg.elevation_limits_deg,
+        elevation_limits_deg=cfg.elevation_limits_deg, start_away_deg=cfg.start_away_deg,
     )  # fmt: skip
     if tables is None:
         bb = fort.backbone

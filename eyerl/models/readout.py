@@ -43,6 +43,7 @@ How the stream uses the (D,) vector is :attr:`FlatReadoutConfig.mode`:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -78,6 +79,11 @@ class FlatReadoutConfig:
     base_tokens: which of the stream's non-image tokens ("gaze", "proprio", "target") the MLP
         reads besides the image features (a search eye may read the comparison and the gaze
         only).
+    windows: with ``inputs="similarity"``, window sizes w (2 <= w <= G): each level's tokens
+        are also averaged over every w x w window of the G x G grid (stride 1) and each
+        average compared to the target the same way. The pooled target covers the whole
+        target view (40 degrees in scene search), a token of the wide levels a fraction of
+        that; windows compare regions of the target's own size (w = G: the whole level).
     """
 
     mode: ReadoutMode = "head"
@@ -89,6 +95,7 @@ class FlatReadoutConfig:
     heads: int = 4
     standardise: bool = False
     base_tokens: tuple[str, ...] = ("gaze", "proprio", "target")
+    windows: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in ("head", "token"):
@@ -108,6 +115,10 @@ class FlatReadoutConfig:
             raise ValueError(
                 f"FlatReadoutConfig: base_tokens must be among 'gaze', 'proprio', 'target': "
                 f"{self.base_tokens}"
+            )
+        if self.windows and (self.inputs != "similarity" or min(self.windows) < 2):
+            raise ValueError(
+                f"FlatReadoutConfig: windows need inputs='similarity' and sizes >= 2: {self}"
             )
         if self.levels is not None and (not self.levels or min(self.levels) < 0):
             raise ValueError(f"FlatReadoutConfig: levels must be non-empty indices >= 0: {self}")
@@ -161,7 +172,14 @@ class FlatReadout(nn.Module):
         self.proj = None if self.similarity else nn.Linear(channels, config.token_dim)
         self.world = config.inputs == "world"
         if self.similarity:
-            n_img = len(chosen) * tokens * 2
+            grid = math.isqrt(tokens)
+            if grid * grid != tokens or (config.windows and max(config.windows) > grid):
+                raise ValueError(
+                    f"FlatReadout: windows {config.windows} need a square grid of at least "
+                    f"the largest window; got {tokens} tokens"
+                )
+            cells = tokens + sum((grid - w + 1) ** 2 for w in config.windows)
+            n_img = len(chosen) * cells * 2
         elif self.world:
             if token_rays is None or tuple(token_rays.shape) != (levels, tokens, 3):
                 raise ValueError(
@@ -201,7 +219,13 @@ class FlatReadout(nn.Module):
         if target is None:
             raise ValueError("FlatReadout: inputs='similarity' needs a target (target_view)")
         chosen = features.index_select(1, self.levels)
-        return target_similarity(chosen, target, standardise=self.config.standardise).flatten(1)
+        std = self.config.standardise
+        parts = [target_similarity(chosen, target, standardise=std).flatten(1)]
+        for w in self.config.windows:
+            parts.append(
+                target_similarity(window_means(chosen, w), target, standardise=std).flatten(1)
+            )
+        return torch.cat(parts, -1) if len(parts) > 1 else parts[0]
 
     def forward(
         self,
@@ -247,6 +271,16 @@ class FlatReadout(nn.Module):
         what = torch.einsum("nlgh,nlgp->nlhp", attn, x)
         strength = scores.logsumexp(2).unsqueeze(-1)  # (n, L', H, 1)
         return torch.cat((where, what, strength), -1)
+
+
+def window_means(features: Float[Tensor, "n L G2 C"], w: int) -> Float[Tensor, "n L W2 C"]:
+    """Each level's G x G tokens averaged over every w x w window, stride 1, row-major:
+    W2 = (G - w + 1) ** 2 windows."""
+    n, lv, g2, c = features.shape
+    g = math.isqrt(g2)
+    x = features.reshape(n * lv, g, g, c).permute(0, 3, 1, 2)
+    x = nn.functional.avg_pool2d(x, w, stride=1)
+    return x.flatten(2).transpose(1, 2).reshape(n, lv, -1, c)
 
 
 def target_similarity(

@@ -15,6 +15,15 @@ from eyerl.io import write_bytes
 from eyerl.models import PRESETS as MODELS
 from eyerl.models.fort import FoRT
 from eyerl.train.checkpoint import latest, make_checkpoint
+from eyerl.train.pretrained import PRETRAINED, is_eye_file, load_eye, pretrained_eye
+
+
+def checkpoint_name(checkpoint: str | Path) -> str:
+    """What a results file records as the evaluated checkpoint: the verified latest checkpoint
+    of a run, or the eye file's path."""
+    if is_eye_file(checkpoint):
+        return str(pretrained_eye() if str(checkpoint) == PRETRAINED else checkpoint)
+    return str(latest(checkpoint))
 
 
 def run_dir_of(path: str | Path) -> Path:
@@ -29,7 +38,10 @@ def run_dir_of(path: str | Path) -> Path:
 
 def load_fort(checkpoint: str | Path) -> tuple[FoRT, dict[str, Any]]:
     """The run's FoRT with its trained weights (loaded with weights_only=True), in eval mode,
-    and the run's config (a dict). ``checkpoint`` is a run directory or a checkpoint path."""
+    and the run's config (a dict). ``checkpoint`` is a run directory, a checkpoint path, an
+    eye file or "pretrained" (the eye that ships with eyerl; :mod:`eyerl.train.pretrained`)."""
+    if is_eye_file(checkpoint):
+        return load_eye(checkpoint)
     path = latest(checkpoint)
     config_file = run_dir_of(path) / "config.json"
     if not config_file.exists():

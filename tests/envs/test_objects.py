@@ -59,3 +59,34 @@ def test_object_search_targets_are_the_pasted_sprites(panoramas_dir):
         assert n > 100 and abs(x - 47.5) < 1.5 and abs(y - 47.5) < 1.5, (i, x, y, n)
     radius = torch.rad2deg(td["target_radius"])
     assert bool(((radius >= 4.0 - 1e-4) & (radius <= 8.0 + 1e-4)).all())
+
+
+def test_object_search_can_start_looking_away_from_the_object(panoramas_dir):
+    """start_away_deg: every episode starts 70-150 degrees of azimuth from its object (either
+    side, on the lattice), as the object-search protocol does; only for object search."""
+    import pytest
+
+    from eyerl.render import direction_to_angles, wrap_angle
+
+    kw = dict(
+        batch_size=64, task="object_search", panorama_width=256, continuous_start=False,
+        pyramid=FovealPyramid(levels=2, resolution=32, fovea_px=480.0), pasted_per_panorama=3,
+    )  # fmt: skip
+    env = make_search_env(
+        [panoramas_dir / "venice_sunset_1024x512.hdr"], start_away_deg=(70.0, 150.0), **kw
+    )
+    offsets = []
+    for _ in range(3):
+        td = env.reset()
+        obj_az, _ = direction_to_angles(td["target_direction"].double())
+        gaze = td["gaze_angles"].double()
+        offsets.append(torch.rad2deg(wrap_angle(gaze[:, 0] - obj_az)))
+        step = torch.rad2deg(gaze) / 10.0
+        assert torch.allclose(step, step.round(), atol=1e-6)  # on the 10-degree lattice
+    off = torch.cat(offsets)
+    # The object's own direction is not on the lattice: snapping moves the offset by <= 5 deg.
+    assert bool(((off.abs() >= 65.0) & (off.abs() <= 155.0)).all()), off
+    assert 0.3 < float((off > 0).float().mean()) < 0.7  # both sides
+    with pytest.raises(ValueError, match="start_away_deg needs task='object_search'"):
+        make_search_env([panoramas_dir / "venice_sunset_1024x512.hdr"], start_away_deg=(70.0, 150.0),
+                        **{**kw, "task": "scene_search"})  # fmt: skip

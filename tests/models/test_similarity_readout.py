@@ -73,3 +73,20 @@ def test_similarity_readout_needs_a_target() -> None:
         FoRTTrunk(fort, ("eye",), precomputed_features=True)(td)
     with pytest.raises(ValueError, match="similarity"):
         FlatReadoutConfig(inputs="cosine")  # type: ignore[arg-type]
+
+
+def test_window_means_average_each_window_and_add_their_comparisons() -> None:
+    from eyerl.models.readout import FlatReadout, window_means
+
+    feats = torch.arange(16.0).reshape(1, 1, 16, 1).expand(1, 1, 16, 2).clone()  # 4 x 4 grid
+    w2 = window_means(feats, 2)[0, 0, :, 0]
+    assert w2.shape == (9,) and w2[0] == (0 + 1 + 4 + 5) / 4 and w2[-1] == (10 + 11 + 14 + 15) / 4
+    assert window_means(feats, 4)[0, 0, :, 0].tolist() == [7.5]
+    cfg = FlatReadoutConfig(inputs="similarity", windows=(2, 4), base_tokens=("gaze",))
+    readout = FlatReadout(cfg, channels=2, tokens=16, levels=3, width=8, base_names=("gaze",))
+    x = readout.image_inputs(torch.randn(5, 3, 16, 2), torch.randn(5, 2))
+    assert x.shape == (5, 3 * (16 + 9 + 1) * 2)
+    with pytest.raises(ValueError, match="windows"):
+        FlatReadoutConfig(inputs="slots", windows=(2,))
+    with pytest.raises(ValueError, match="windows"):
+        FlatReadout(FlatReadoutConfig(inputs="similarity", windows=(5,)), 2, 16, 3, 8)

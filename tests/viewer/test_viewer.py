@@ -76,6 +76,16 @@ def test_checkpoint_picker_lists_a_runs_checkpoints_and_loads_the_latest(viewer,
     assert viewer.session.action_set.n == 9
 
 
+def test_the_shipped_eye_loads_in_the_picker_and_steps(viewer):
+    from eyerl.train.pretrained import pretrained_eye
+
+    assert viewer.load_checkpoint(pretrained_eye())
+    assert viewer.session.fort.config.eye.readout.inputs == "similarity"
+    first = viewer.step()
+    assert first.probs.shape == (9,) and viewer.step().step == first.step + 1
+    assert viewer.load_checkpoint(None)
+
+
 def test_bad_checkpoint_is_reported_in_the_gui_and_the_app_keeps_running(viewer, tmp_path):
     missing = tmp_path / "no_such_run"
     assert not viewer.load_checkpoint(missing)

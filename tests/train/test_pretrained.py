@@ -1,0 +1,119 @@
+"""Eye files: export and load round trip, checks on load, and the eye that ships with eyerl."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from eyerl.cli import ViewCommand
+from eyerl.data.scenes import scene_files
+from eyerl.envs import ACTION_SETS, make_search_env
+from eyerl.eval import SceneSearchProtocol, run_scene_search, summarize
+from eyerl.models import PRESETS, make_eye_operator
+from eyerl.train.loading import checkpoint_name, load_fort
+from eyerl.train.pretrained import (
+    PRETRAINED,
+    EyeFileError,
+    export_eye,
+    load_eye,
+    pretrained_eye,
+    read_eye_meta,
+)
+from eyerl.train.tables import search_lattice, table_builder
+
+RUN = {"recipe": "scene_search", "model": "tiny-search", "action_set": "paper"}
+
+
+@pytest.fixture()
+def eye_file(tmp_path):
+    torch.manual_seed(0)
+    fort = dataclasses.replace(PRESETS["tiny-search"], n_actions=9).setup()
+    out = export_eye(fort, RUN, tmp_path / "eye.pt", trained_by="pytest", results={"x": 1})
+    return fort, out
+
+
+def step_obs(fort, n=5):
+    g = torch.Generator().manual_seed(1)
+    p = fort.config.pyramid
+    gaze = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1)
+    return TensorDict(
+        {
+            "pyramid": torch.rand(n, p.levels, 3, p.resolution, p.resolution, generator=g),
+            "target_view": torch.rand(n, 3, p.resolution, p.resolution, generator=g),
+            "gaze": gaze, "proprio": torch.zeros(n, 7), "is_init": torch.ones(n, 1, dtype=torch.bool),
+        },
+        batch_size=[n],
+    )  # fmt: skip
+
+
+def test_an_exported_eye_loads_as_the_same_policy_without_its_backbone(eye_file):
+    fort, path = eye_file
+    state = torch.load(path, weights_only=True)
+    assert state and not any(k.startswith("backbone.") for k in state)
+    meta = read_eye_meta(path)
+    assert meta["run"] == RUN and meta["trained_by"] == "pytest" and meta["results"] == {"x": 1}
+    loaded, run = load_fort(path)  # load_fort takes eye files like run directories
+    assert run == RUN and checkpoint_name(path) == str(path)
+    obs = step_obs(fort)
+    a = make_eye_operator(fort.eval())(obs.clone())
+    b = make_eye_operator(loaded)(obs.clone())
+    torch.testing.assert_close(b["logits"], a["logits"], rtol=0, atol=0)
+
+
+def test_an_altered_or_mismatched_eye_file_is_an_error_naming_it(eye_file, tmp_path):
+    _, path = eye_file
+    data = bytearray(path.read_bytes())
+    data[-10] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(EyeFileError, match=r"eye\.pt: its SHA-256 differs"):
+        load_eye(path)
+    other = dataclasses.replace(PRESETS["tiny"], n_actions=9).setup()
+    wrong = export_eye(other, RUN, tmp_path / "wrong.pt", trained_by="pytest")
+    with pytest.raises(EyeFileError, match=r"wrong\.pt: does not fit the 'tiny-search' model"):
+        load_eye(wrong)
+    meta = json.loads(wrong.with_suffix(".json").read_text())
+    del meta["sha256"]
+    wrong.with_suffix(".json").write_text(json.dumps(meta))
+    with pytest.raises(EyeFileError, match=r"wrong\.json: not an eye file's JSON"):
+        load_eye(wrong)
+    with pytest.raises(Exception, match=r"--out: .*must end in \.pt"):
+        export_eye(other, RUN, tmp_path / "eye.bin", trained_by="pytest")
+
+
+def test_the_shipped_eye_is_small_and_searches_a_held_out_scene_better_than_a_random_walk():
+    """The eye in the package (docs/pretrained.md): at most 5 MB, and on a held-out mosaic it
+    finds more of the evaluation's targets than a random walk (sampled actions, as
+    recipes/evaluate.py measures it; there: 0.57 vs 0.18 over all held-out mosaics)."""
+    path = pretrained_eye()
+    assert path.stat().st_size + path.with_suffix(".json").stat().st_size <= 5_000_000
+    fort, run = load_fort(PRETRAINED)
+    assert run["model"] == "cpu-search" and run["tables"]
+    limits = tuple(run["elevation_limits_deg"])
+    lattice = search_lattice(ACTION_SETS[run["action_set"]], 40.0, limits)
+    width = int(run["panorama_width"])
+    files = scene_files("heldout-mosaics", width)[:1]
+    env = make_search_env(
+        files, batch_size=len(files), seed=0, pyramid=fort.config.pyramid, episode_steps=480,
+        action_set=run["action_set"], continuous_start=False, panorama_width=width,
+        tables=table_builder(fort, lattice, progress=False), target_fov_deg=(40.0, 40.0),
+        elevation_limits_deg=limits,
+    )  # fmt: skip
+    policy = make_eye_operator(fort, tables=env.base_env.tables).get_policy_operator()
+    scores = {}
+    for name, eye in (("policy", policy), ("random_walk", None)):
+        env.base_env.set_seed(0)
+        torch.manual_seed(0)
+        trace = run_scene_search(env, eye, SceneSearchProtocol(), generator=torch.Generator())
+        scores[name] = summarize(trace)["exact_match"]
+    assert scores["policy"] > scores["random_walk"] + 0.2, scores  # measured: 0.54 vs 0.17
+
+
+def test_eyerl_view_runs_the_shipped_eye_in_search_mode_unless_told_otherwise(tmp_path):
+    assert ViewCommand().config().checkpoint == pretrained_eye()
+    assert ViewCommand(untrained=True).config().checkpoint is None
+    assert ViewCommand(checkpoint=tmp_path).config().checkpoint == tmp_path
+    assert ViewCommand(data=tmp_path).config().checkpoint is None  # demo mode needs a hand
