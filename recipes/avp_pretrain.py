@@ -9,6 +9,7 @@ Usage:
     python recipes/avp_pretrain.py --preset smoke --out runs/avp_smoke
     python recipes/avp_pretrain.py --preset cpu-demo --out runs/avp
     python recipes/avp_pretrain.py --preset release --out runs/avp --resume
+    python recipes/avp_pretrain.py --preset cpu-search --out runs/avp   # lattice tables, ~4 min
 """
 
 from __future__ import annotations
@@ -28,11 +29,15 @@ PRESETS: dict[str, SearchConfig] = {
 # The released AVP: 10 envs, 100-step rollouts, the angle reward, 25 actions.
 PRESETS["release"] = dataclasses.replace(PRESETS["release"], reward="angle", episode_steps=100)
 # On the lattice tables: one object per 45-step episode (the protocol's budget), no retargeting
-# (an object lives in its own pasted texture), the paper's reward alone.
+# (an object lives in its own pasted texture), the paper's reward alone; each episode starts
+# looking away from the object, as the protocol does, and the guide loss teaches only steps with
+# the object in sight (docs/search.md: held-out success 0.29 -> 0.45 on mosaics with both).
 for _name in ("cpu-search", "smoke-search"):
     PRESETS[_name] = dataclasses.replace(
         PRESETS[_name], retarget_steps=0, target_offset_deg=None, match_bonus=0.0, curve_every=0,
         episode_steps=45 if _name == "cpu-search" else PRESETS[_name].episode_steps,
+        iterations=80 if _name == "cpu-search" else PRESETS[_name].iterations,
+        start_away_deg=(70.0, 150.0), guide_visible_deg=50.0,
     )  # fmt: skip
 
 if __name__ == "__main__":
