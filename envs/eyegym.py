@@ -77,6 +77,23 @@ Task = Literal["scene_search", "object_search"]
 Mode = Literal["search", "demos"]
 
 
+def gazes_away_from(
+    targets: Tensor,
+    away_deg: tuple[float, float],
+    elevation_deg: float,
+    generator: torch.Generator,
+) -> Tensor:
+    """(n, 2) gazes (rad) looking away from ``targets`` (n, 2) (azimuth, elevation) rad: an
+    azimuth offset uniform in +-[min, max] ``away_deg`` deg, a random side each, and an
+    elevation uniform within +-``elevation_deg`` of the horizon (float64)."""
+    u = torch.rand(len(targets), 3, generator=generator, dtype=torch.float64)
+    lo, hi = (math.radians(x) for x in away_deg)
+    side = torch.where(u[:, 2] < 0.5, -1.0, 1.0).double()
+    az = wrap_angle(targets[:, 0].double() + side * (lo + u[:, 0] * (hi - lo)))
+    el = (2 * u[:, 1] - 1) * math.radians(elevation_deg)
+    return torch.stack((az, el), -1)
+
+
 @dataclass(frozen=True)
 class EyeDynamics:
     """How the eye moves. Angles in degrees (typed by people); radians inside.
@@ -528,14 +545,12 @@ class EyeGym(EnvBase):
 
     def _away_from(self, targets: Tensor) -> tuple[Tensor, Tensor]:
         """Start gazes looking away from ``targets`` (n, 2) rad (``start_away_deg``)."""
-        cfg, dyn = self.config, self.config.dynamics
+        cfg = self.config
         assert cfg.start_away_deg is not None
-        lo, hi = (math.radians(x) for x in cfg.start_away_deg)
-        u = torch.rand(len(targets), 3, generator=self.rng, dtype=torch.float64)
-        side = torch.where(u[:, 2] < 0.5, -1.0, 1.0).double()
-        az = wrap_angle(targets[:, 0].double() + side * (lo + u[:, 0] * (hi - lo)))
-        el = (2 * u[:, 1] - 1) * math.radians(dyn.start_elevation_deg)
-        return self._clamp_gaze(az, el)  # snapped to the lattice unless continuous_start
+        gaze = gazes_away_from(
+            targets, cfg.start_away_deg, cfg.dynamics.start_elevation_deg, self.rng
+        )
+        return self._clamp_gaze(gaze[:, 0], gaze[:, 1])  # on the lattice unless continuous_start
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         s = self._state

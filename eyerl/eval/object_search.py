@@ -20,7 +20,6 @@ protocol.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -28,6 +27,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
+from eyerl.envs.eyegym import gazes_away_from
 from eyerl.eval.search import eye_step
 from eyerl.render import direction_to_angles, gaze_direction, in_view, wrap_angle
 
@@ -94,13 +94,9 @@ def away_gazes(
     target: Tensor, protocol: ObjectSearchProtocol, generator: torch.Generator
 ) -> Tensor:
     """(B, 2) start gazes (rad) looking away from targets (B, 2) (azimuth, elevation) rad: an
-    azimuth offset uniform in +-[min, max] ``away_deg``, a random side each."""
-    u = torch.rand(len(target), 3, generator=generator, dtype=torch.float64)
-    lo, hi = (math.radians(x) for x in protocol.away_deg)
-    side = torch.where(u[:, 2] < 0.5, -1.0, 1.0).double()
-    az = wrap_angle(target[:, 0] + side * (lo + u[:, 0] * (hi - lo)))
-    el = (2 * u[:, 1] - 1) * math.radians(protocol.start_elevation_deg)
-    return torch.stack((az, el), -1)
+    azimuth offset uniform in +-[min, max] ``away_deg``, a random side each (the sampler
+    training shares: ``EyeGymConfig.start_away_deg``)."""
+    return gazes_away_from(target, protocol.away_deg, protocol.start_elevation_deg, generator)
 
 
 def first_fixation(in_sight: Tensor, steps: int) -> Tensor:
