@@ -388,21 +388,17 @@ class FoRT(nn.Module):
             readout_inputs_key(name) not in obs.keys() for name in streams
         )
 
-    def readout_inputs(
-        self, obs: TensorDictBase, name: str, target: Tensor | None = None
-    ) -> Float[Tensor, "n K"]:
+    def readout_inputs(self, obs: TensorDictBase, name: str) -> Float[Tensor, "n K"]:
         """The parameter-free inputs of stream ``name``'s readout for the n steps of ``obs``
-        (any batch shape, flattened; ``target``: the steps' pooled target features (n, C),
-        else read from "target_features"), for :func:`readout_inputs_key`: steps whose
-        tensordict holds them skip their features (a lookup and comparison) on every later
-        pass over them."""
+        (any batch shape, flattened; the targets from "target_features"), for
+        :func:`readout_inputs_key`: steps whose tensordict holds them skip their features (a
+        lookup and comparison) on every later pass over them."""
         stream: Stream = getattr(self, name)
         if not stream.precomputable:
             raise ValueError(f"FoRT: the {name} stream's readout inputs are not parameter-free")
         assert stream.readout is not None
         n = obs.numel()
-        if target is None and "target_features" in obs.keys():
-            target = obs.get("target_features")
+        target = obs.get("target_features", None)
         flat_target = None if target is None else target.reshape(n, -1)
         return stream.readout.image_inputs(self._features(obs, n), flat_target)
 

@@ -17,6 +17,7 @@ later on: sample whole, aligned episodes (frames_per_batch = B x episode length)
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Protocol
 
 import torch
@@ -103,13 +104,9 @@ class FoRTTrunk(TensorDictModuleBase):
         if not self.precomputable:
             return batch
         for part in (batch, batch.get("next")):
-            flat = part.reshape(-1)
             chunks: dict[str, list[Tensor]] = {s: [] for s in self.streams}
             with torch.no_grad():
-                for start in range(0, flat.shape[0], self.chunk):
-                    obs = flat[start : start + self.chunk]
-                    if self.tables is not None:
-                        obs = self._lookup(obs)
+                for obs in self._flat_chunks(part):
                     for name in self.streams:
                         chunks[name].append(self.fort.readout_inputs(obs, name))
             for name, parts in chunks.items():
@@ -137,15 +134,19 @@ class FoRTTrunk(TensorDictModuleBase):
         obs.set("target_features", target.reshape(*lead, target.shape[-1]))
         return obs
 
+    def _flat_chunks(self, tensordict: TensorDictBase) -> Iterator[TensorDictBase]:
+        """The steps of ``tensordict`` flattened, ``chunk`` at a time (at least one chunk),
+        with their table features looked up."""
+        flat = tensordict.reshape(-1)
+        for start in range(0, max(flat.shape[0], 1), self.chunk):
+            obs = flat[start : start + self.chunk]
+            yield obs if self.tables is None else self._lookup(obs)
+
     def _independent_steps(self, tensordict: TensorDictBase) -> dict:
         """Memoryless streams: every step on its own, in chunks of ``chunk`` steps."""
         lead = tensordict.batch_size
-        flat = tensordict.reshape(-1)
         parts: dict[str, list] = {k: [] for k in self.out_keys}
-        for start in range(0, max(flat.shape[0], 1), self.chunk):
-            obs = flat[start : start + self.chunk]
-            if self.tables is not None:
-                obs = self._lookup(obs)
+        for obs in self._flat_chunks(tensordict):
             out, _ = self.fort.step(obs, None, self.streams)
             for key in self.out_keys:
                 parts[key].append(out[key])
