@@ -10,14 +10,16 @@ Usage:
 
 scene-search: per panorama, 24 targets on a 4 x 6 grid of 40-degree views in S order, 20 steps
 each (eyerl.eval.search). Writes DIR/results.json ({"policy": {"exact_match", "similarity"},
-"random_walk": {...}} with *_std over seeds), DIR/results.md, DIR/exact_match_grid.png and
-DIR/gaze_path.png (and, with ``--video FILE.mp4``, a rollout video). Actions are sampled (not
-argmax), as in training.
+"random_walk": {...}, "oracle": {...}} with *_std over seeds), DIR/results.md,
+DIR/exact_match_grid.png and DIR/gaze_path.png (and, with ``--video FILE.mp4``, a rollout video).
+Actions are sampled (not argmax), as in training. "oracle" is a reference that reads the target's
+direction (eyerl.eval.oracle_policy): the protocol's ceiling, 1.0 when the evaluation is sound.
 
 object-search: objects pasted into the held-out panoramas, the eye starting turned away from
 them, ``--budget`` steps to bring one into the fovea (eyerl.eval.object_search). Writes
-DIR/results.json ({"policy": {"success", "mean_steps", "mean_seconds"}, "random_walk": {...}}
-with *_std over seeds), DIR/results.md, DIR/success_by_step.png and DIR/gaze_path.png.
+DIR/results.json ({"policy": {"success", "mean_steps", "mean_seconds"}, "random_walk": {...},
+"oracle": {...}} with *_std over seeds), DIR/results.md, DIR/success_by_step.png and
+DIR/gaze_path.png.
 
 bcrl: the BC-RL policy, a random eye and the baselines trained beside it, on held-out demos
 (eyerl.eval.bcrl). Writes DIR/results.json ({"policy": {"target_in_view", "tool_error_m", ...},
@@ -46,6 +48,7 @@ from eyerl.eval import (
     ObjectSearchProtocol,
     SceneSearchProtocol,
     aggregate_seeds,
+    oracle_policy,
     plot_curves,
     plot_gaze_path,
     plot_grid,
@@ -67,6 +70,15 @@ from eyerl.train.tables import search_lattice, table_builder
 
 #: The held-out scene sets scene search reports, each on its own (eyerl.data.scenes).
 HELD_OUT_SETS = ("heldout-mosaics", "heldout-video", "ood-maps")
+
+#: The rows of every search table: the trained eye and two scripted references, a random walk
+#: (the floor) and an oracle that reads the target's direction (the protocol's ceiling).
+METHODS = ("policy", "random_walk", "oracle")
+
+
+def method_policy(name: str, env, policy):
+    """The policy a table row runs on ``env``: the eye, None (the random walk) or the oracle."""
+    return {"policy": policy, "random_walk": None, "oracle": oracle_policy(env)}[name]
 
 
 def _pair(value) -> tuple[float, float] | None:
@@ -110,7 +122,8 @@ def eval_env(
 
 @dataclass(frozen=True)
 class SceneSearchEval:
-    """Scene search on held-out scenes: the policy vs a random walk, each scene set on its own."""
+    """Scene search on held-out scenes: the policy vs a random walk (and an oracle, the ceiling),
+    each scene set on its own."""
 
     checkpoint: Path
     """A run directory (its latest checkpoint), a checkpoint path, or "pretrained" (the eye
@@ -132,7 +145,8 @@ class SceneSearchEval:
 
 
 def scene_search(cfg: SceneSearchEval) -> dict[str, dict]:
-    """{set: {"policy": metrics, "random_walk": metrics}} (means and stds over seeds)."""
+    """{set: {"policy": metrics, "random_walk": metrics, "oracle": metrics}} (means and stds
+    over seeds)."""
     fort, run = load_fort(cfg.checkpoint)
     sets = scene_sets(cfg.panoramas, cfg.scenes, cfg.panorama_width)
     protocol = SceneSearchProtocol()
@@ -146,7 +160,7 @@ def scene_search(cfg: SceneSearchEval) -> dict[str, dict]:
     for set_name, files in sets.items():
         env, policy = eval_env(fort, run, files, batch_size=len(files), steps=steps,
                                panorama_width=cfg.panorama_width, target_fov_deg=(40.0, 40.0))  # fmt: skip
-        results: dict[str, list[dict[str, float]]] = {"policy": [], "random_walk": []}
+        results: dict[str, list[dict[str, float]]] = {name: [] for name in METHODS}
         traces = {}
         for seed in range(cfg.seeds):
             for name in results:
@@ -155,7 +169,7 @@ def scene_search(cfg: SceneSearchEval) -> dict[str, dict]:
                 gen = torch.Generator().manual_seed(seed)
                 with set_exploration_type(ExplorationType.RANDOM):
                     trace = run_scene_search(
-                        env, policy if name == "policy" else None, protocol, featurize, gen
+                        env, method_policy(name, env, policy), protocol, featurize, gen
                     )
                 results[name].append(summarize(trace))
                 traces[name] = trace
@@ -206,7 +220,7 @@ def _plot_scene_search(out: Path, set_name: str, protocol, trace, first: Path) -
 @dataclass(frozen=True)
 class ObjectSearchEval:
     """Object search (the paper's protocol) on held-out scenes with pasted objects: the policy
-    vs a random walk, each scene set on its own."""
+    vs a random walk (and an oracle, the ceiling), each scene set on its own."""
 
     checkpoint: Path
     """A run directory (its latest checkpoint), a checkpoint path, or "pretrained"."""
@@ -229,16 +243,17 @@ class ObjectSearchEval:
 
 
 def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
-    """{set: {"policy": metrics, "random_walk": metrics}}. Pasted placements change with the
-    seed, so the eye reads rendered views here (tables would be rebuilt every seed)."""
+    """{set: {"policy": metrics, "random_walk": metrics, "oracle": metrics}}. Pasted placements
+    change with the seed, so the eye reads rendered views here (tables would be rebuilt every
+    seed)."""
     fort, run = load_fort(cfg.checkpoint)
     render_run = {**run, "tables": False}
     sets = scene_sets(cfg.panoramas, cfg.scenes, cfg.panorama_width)
     protocol = ObjectSearchProtocol(budget=cfg.budget)
     tables: dict[str, dict] = {}
     for set_name, files in sets.items():
-        results: dict[str, list[dict[str, float]]] = {"policy": [], "random_walk": []}
-        curves: dict[str, list[np.ndarray]] = {"policy": [], "random_walk": []}
+        results: dict[str, list[dict[str, float]]] = {name: [] for name in METHODS}
+        curves: dict[str, list[np.ndarray]] = {name: [] for name in METHODS}
         for seed in range(cfg.seeds):
             for name in results:
                 # The same seed gives both methods the same objects and start gazes.
@@ -249,9 +264,7 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
                 torch.manual_seed(seed)
                 gen = torch.Generator().manual_seed(seed)
                 with set_exploration_type(ExplorationType.RANDOM):
-                    trace = run_object_search(
-                        env, policy if name == "policy" else None, protocol, gen
-                    )
+                    trace = run_object_search(env, method_policy(name, env, policy), protocol, gen)
                 results[name].append(summarize_object_search(trace, protocol))
                 curves[name].append(success_by_step(trace, cfg.budget).numpy())
                 if name == "policy":

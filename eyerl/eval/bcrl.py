@@ -37,6 +37,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
 
@@ -113,18 +114,25 @@ def rollout(
     run: dict[str, Any],
     playback: PlaybackConfig,
     cfg: BCRLEval,
-    eye: str,
+    eye: str | TensorDictModuleBase,
+    hand: TensorDictModuleBase | None = None,
 ) -> Rollouts:
-    """Roll ``fort``'s hand out on ``cfg.data`` with the eye ``eye`` ("policy", "random",
-    "fixed_gaze" or "exo") and record every step."""
+    """Roll ``fort``'s hand out on ``cfg.data`` with the eye ``eye`` and record every step.
+
+    ``eye`` is "policy", "random", a scripted eye's name ("fixed_gaze", "exo", "oracle") or a
+    module of its own (``gaze_angles`` -> ``action``). ``hand`` scores the steps (default:
+    ``fort``'s hand); the env's reward hand is always ``fort``'s."""
     torch.manual_seed(cfg.seed)
-    hand = make_hand_module(fort)
+    hand = make_hand_module(fort) if hand is None else hand
     env = make_bcrl_env(
         cfg.data, fort, make_hand_module(fort), playback, batch_size=cfg.batch_size,
         action_set=run["action_set"], seed=cfg.seed,
     )  # fmt: skip
-    if eye == "policy":
-        policy: Any = make_eye_operator(fort, precomputed_features=True).get_policy_operator()
+    policy: Any
+    if isinstance(eye, TensorDictModuleBase):
+        policy = eye
+    elif eye == "policy":
+        policy = make_eye_operator(fort, precomputed_features=True).get_policy_operator()
     elif eye == "random":
         policy = RandomPolicy(env.action_spec)
     else:

@@ -107,13 +107,18 @@ def test_evaluate_object_search_on_the_avp_smoke_checkpoint(tmp_path: Path) -> N
     ev = load("evaluate")
     out = tmp_path / "eval"
     args = ["object-search", "--checkpoint", str(run), "--out", str(out), "--seeds", "2"]
-    args += ["--trials", "2", "--budget", "6", "--panorama-width", "256", "--scenes", "ood-maps"]
+    args += ["--trials", "2", "--budget", "30", "--panorama-width", "256", "--scenes", "ood-maps"]
     assert ev.main(args) == 0
 
     def no_nan(name):
         raise AssertionError(f"results.json is not standard JSON: {name}")
 
     results = json.loads((out / "results.json").read_text(), parse_constant=no_nan)
+    # The oracle row has a known answer: it turns straight onto every object (150 deg at most,
+    # 10 deg a step) and holds it, well inside the budget.
+    oracle = results["ood-maps"]["oracle"]
+    assert oracle["success"] == 1.0 and oracle["success_std"] == 0.0
+    assert oracle["mean_steps"] <= 15  # the fixation starts once the object is in the fovea
     for method in ("policy", "random_walk"):
         row = results["ood-maps"][method]
         assert 0.0 <= row["success"] <= 1.0
@@ -123,6 +128,6 @@ def test_evaluate_object_search_on_the_avp_smoke_checkpoint(tmp_path: Path) -> N
                 assert row[key] is None
             else:
                 assert isinstance(row[key], float)
-    assert results["meta"]["protocol"]["budget"] == 6
+    assert results["meta"]["protocol"]["budget"] == 30
     for name in ("results.md", "ood-maps_success_by_step.png", "ood-maps_gaze_path.png"):
         assert (out / name).stat().st_size > 0

@@ -13,8 +13,10 @@ import sys
 
 import numpy as np
 import torch
+from tensordict.nn import TensorDictModuleBase
 
 from eyerl.hardware.codec import CommandKind
+from eyerl.train.bcrl import GazeHold
 from tests.recipes.test_scene_search import RECIPES, fort_weights, load
 
 ROOT = RECIPES.parent
@@ -51,11 +53,45 @@ def test_smoke_resume_and_evaluate(tmp_path):
     argv = ["bcrl", "--checkpoint", str(straight), "--data", str(straight / "data" / "train")]
     assert ev.main([*argv, "--out", str(out), "--episodes", "4", "--batch-size", "2"]) == 0
     results = json.loads((out / "results.json").read_text())
-    for method in ("policy", "random_eye", "fixed_gaze"):
-        assert 0.0 <= results[method]["target_in_view"] <= 1.0
-        assert 0.0 <= results[method]["target_in_fovea"] <= results[method]["target_in_view"]
-        assert 0.0 < results[method]["tool_error_m"] < 2.0
+    assert set(results) - {"meta"} == {"policy", "random_eye", "fixed_gaze"}
     assert (out / "results.md").exists() and (out / "results.png").exists()
+    check_evaluator_on_scripted_eyes(straight, out)
+
+
+class DemoHand(TensorDictModuleBase):
+    """A scripted hand that predicts the demonstrated chunk itself: tool error 0 by definition."""
+
+    in_keys, out_keys = ["demo_chunk"], ["hand_chunk"]
+
+    def forward(self, td):
+        td["hand_chunk"] = td["demo_chunk"].clone()
+        return td
+
+
+def check_evaluator_on_scripted_eyes(run_dir, out) -> None:
+    """The BC-RL evaluator's numbers against scripted eyes and a hand with known answers, on
+    episodes whose paused prefix (20 steps) lets a scripted eye arrive before scoring starts."""
+    from eyerl.envs import ACTION_SETS
+    from eyerl.eval import bcrl
+
+    fort, run, playback = bcrl.load_run(run_dir)
+    playback = dataclasses.replace(playback, episode_steps=40, paused_steps=20)
+    cfg = bcrl.BCRLEval(checkpoint=run_dir, data=run_dir / "data" / "train", out=out, episodes=4,
+                        batch_size=2)  # fmt: skip
+    step_s = 0.1
+
+    oracle = bcrl.summarize(bcrl.rollout(fort, run, playback, cfg, "oracle", DemoHand()), step_s)
+    assert oracle["steps"] == 4 * 20  # every unpaused step of 4 episodes is scored
+    assert oracle["target_in_view"] == 1.0 and oracle["target_in_fovea"] > 0.8
+    assert oracle["settled"] == 1.0 and oracle["settling_time_s"] == 0.0
+    assert oracle["tool_error_m"] == oracle["final_tool_error_m"] == oracle["frechet_m"] == 0.0
+
+    # Held looking backwards, away from the workspace: the target is never seen.
+    behind = GazeHold(ACTION_SETS[run["action_set"]], azimuth_deg=180.0, elevation_deg=0.0)
+    away = bcrl.summarize(bcrl.rollout(fort, run, playback, cfg, behind), step_s)
+    assert away["target_in_view"] == 0.0 and away["target_in_fovea"] == 0.0
+    assert away["settled"] == 0.0 and away["settling_time_s"] > 0.0
+    assert away["tool_error_m"] > 0.0  # the trained hand is not the demo
 
 
 def test_eye_warmup_and_hand_replay_resume_exactly(tmp_path):

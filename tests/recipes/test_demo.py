@@ -20,8 +20,11 @@ def test_demo_trains_evaluates_and_reports(tmp_path, capsys, monkeypatch):
     results = json.loads((out / "eval" / "results.json").read_text())
     assert set(results) - {"meta"} == {"heldout-mosaics", "heldout-video", "ood-maps"}
     for name, table in tables.items():
-        for method in ("policy", "random_walk"):
-            assert 0.0 <= results[name][method]["exact_match"] <= 1.0
+        # The scripted rows have known answers: the oracle (it reads the target's direction)
+        # matches every target, and the random walk does not.
+        assert results[name]["oracle"]["exact_match"] == 1.0, name
+        assert results[name]["random_walk"]["exact_match"] < 0.6, name
+        for method in ("policy", "random_walk", "oracle"):
             assert results[name][method]["exact_match"] == table[method]["exact_match"]
         assert (out / "eval" / f"{name}_exact_match_grid.png").stat().st_size > 0
     assert (out / "eval" / "learning_curve.png").stat().st_size > 0

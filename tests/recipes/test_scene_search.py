@@ -73,10 +73,11 @@ def test_smoke_resume_and_evaluate(tmp_path):
     )
     with av.open(str(out / "rollout.mp4")) as video:  # one frame per state of an episode
         assert sum(1 for _ in video.decode(video=0)) == smoke.episode_steps + 1
-    results = json.loads((out / "results.json").read_text())
-    for method in ("policy", "random_walk"):
-        assert 0.0 <= results["ood-maps"][method]["exact_match"] <= 1.0
-        assert -1.0 <= results["ood-maps"][method]["similarity"] <= 1.0
+    results = json.loads((out / "results.json").read_text())["ood-maps"]
+    # Scripted rows with known answers: the oracle turns onto every target (the rendering path).
+    assert results["oracle"]["exact_match"] == 1.0
+    assert results["random_walk"]["exact_match"] < 0.6
+    assert results["oracle"]["similarity"] > results["random_walk"]["similarity"]
     assert (
         (out / "results.md").exists()
         and (out / "ood-maps_exact_match_grid.png").exists()
@@ -94,7 +95,6 @@ def test_search_preset_on_lattice_tables_trains_resumes_and_evaluates(tmp_path):
     ss.main(dataclasses.replace(smoke, out=straight))
     curve = json.loads((straight / "curve.json").read_text())
     assert [p[0] for p in curve["points"]] == [32.0, 64.0, 96.0]  # frames seen
-    assert 0.0 <= curve["random_walk"] <= 1.0
 
     resumed = tmp_path / "resumed"
     shutil.copytree(straight, resumed)
@@ -108,7 +108,8 @@ def test_search_preset_on_lattice_tables_trains_resumes_and_evaluates(tmp_path):
     args = ["scene-search", "--checkpoint", str(straight), "--out", str(out), "--seeds", "1"]
     assert ev.main([*args, "--panorama-width", "256", "--scenes", "smoke"]) == 0
     results = json.loads((out / "results.json").read_text())
-    assert set(results["smoke"]) == {"policy", "random_walk"}
+    assert set(results["smoke"]) == {"policy", "random_walk", "oracle"}
+    assert results["smoke"]["oracle"]["exact_match"] == 1.0  # the ceiling, on the lattice tables
     # The recipe's random walk is the library's, run by hand with the same seeds: a known answer.
     from eyerl.data.scenes import scene_files
     from eyerl.eval import SceneSearchProtocol, run_scene_search, summarize
@@ -121,7 +122,9 @@ def test_search_preset_on_lattice_tables_trains_resumes_and_evaluates(tmp_path):
     trace = run_scene_search(
         env, None, SceneSearchProtocol(), generator=torch.Generator().manual_seed(0)
     )
-    assert results["smoke"]["random_walk"]["exact_match"] == summarize(trace)["exact_match"]
+    walk = summarize(trace)["exact_match"]
+    assert results["smoke"]["random_walk"]["exact_match"] == walk
+    assert curve["random_walk"] == walk  # the curve's floor is the same walk on the same scenes
 
 
 @pytest.mark.timeout(900)
