@@ -87,6 +87,12 @@ class SearchConfig:
     guide_visible_deg: float | None = None
     """With --ppo.guide-coeff: guide only steps whose target lies within this angle (deg) of the
     gaze, i.e. in sight (None: every step)."""
+    pasted_per_panorama: int = 4
+    """Object search on panoramas without objects: sprite placements baked per panorama (each
+    is one more texture, and on --tables one more feature table, to build and hold)."""
+    guide_sweep: bool = False
+    """With --guide-visible-deg: where the target is out of sight, the guide teaches a sweep
+    (the largest +azimuth move) instead of nothing (eyerl.rewards.GuideAction)."""
     model: str = "cpu-demo"
     """FoRT preset (eyerl.models.PRESETS; its pyramid is the env's)."""
     random_backbone: bool = False
@@ -197,7 +203,9 @@ def make_fort(cfg: SearchConfig):
 
 def check_config(cfg: SearchConfig) -> None:
     """Everything checked before the first write (the run directory is untouched on failure)."""
-    check_positive(cfg, "iterations", "batch_size", "episode_steps", "checkpoint_every")
+    check_positive(
+        cfg, "iterations", "batch_size", "episode_steps", "checkpoint_every", "pasted_per_panorama"
+    )
     if cfg.scenes is None:
         check_inputs(cfg.panoramas, "--panoramas")
     elif cfg.scenes not in SCENE_SETS:
@@ -209,6 +217,8 @@ def check_config(cfg: SearchConfig) -> None:
         raise ValueError(f"--ppo.minibatch-frames: the {cfg.model!r} eye has a memory; use 0")
     if cfg.tables and not cfg.lattice:
         raise ValueError("--tables needs --lattice (gazes on the action lattice)")
+    if cfg.guide_sweep and (cfg.guide_visible_deg is None or not cfg.ppo.guide_coeff):
+        raise ValueError("--guide-sweep needs --guide-visible-deg and --ppo.guide-coeff > 0")
     check_device(cfg.device)
     if not cfg.random_backbone:
         check_weights(model_config(cfg))
@@ -234,13 +244,15 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
         target_elevation_limits_deg=cfg.target_elevation_limits_deg,
         target_fov_deg=cfg.target_fov_deg, match_bonus=cfg.match_bonus, tables=tables,
         elevation_limits_deg=cfg.elevation_limits_deg, start_away_deg=cfg.start_away_deg,
+        pasted_per_panorama=cfg.pasted_per_panorama,
     )  # fmt: skip
     if tables is None:
         bb = fort.backbone
         env.append_transform(PyramidFeatures(bb, bb.grid * bb.grid, bb.channels))
     if cfg.ppo.guide_coeff:  # the teacher's move toward the target, for the guide loss
         deltas = ACTION_SETS[cfg.action_set].deltas()
-        env.append_transform(GuideAction(deltas, cfg.elevation_limits_deg, cfg.guide_visible_deg))
+        limits, visible = cfg.elevation_limits_deg, cfg.guide_visible_deg
+        env.append_transform(GuideAction(deltas, limits, visible, sweep=cfg.guide_sweep))
     return env
 
 

@@ -85,12 +85,18 @@ class GuideAction(Transform):
     the teacher's move depends on what the eye cannot see, and imitating it teaches dithering
     between the two sides; PPO alone then has to find a search pattern.
 
+    With ``sweep`` as well, the teacher has a move for out-of-sight steps that the student can
+    learn: it sweeps, always the largest move toward +azimuth (level), until the target comes
+    within ``visible_deg``, and every step is guided. A memoryless eye cannot remember which way
+    it was turning; one fixed direction needs no memory, and it covers the whole circle.
+
     Args:
         deltas: (n, 2) the action set's (delta azimuth, delta elevation), rad
             (:meth:`eyerl.envs.actions.EyeActionSet.deltas`).
         elevation_limits_deg: the eye's (min, max) elevation; moves past them stop there.
         visible_deg: None (guide every step), or the angle from the gaze within which the
             target counts as visible (e.g. half the eye's full-view diagonal).
+        sweep: with ``visible_deg``, teach the sweep where the target is out of sight.
     """
 
     def __init__(
@@ -98,12 +104,19 @@ class GuideAction(Transform):
         deltas: torch.Tensor,
         elevation_limits_deg: tuple[float, float],
         visible_deg: float | None = None,
+        sweep: bool = False,
     ):
+        if sweep and visible_deg is None:
+            raise ValueError("GuideAction: sweep needs visible_deg (where the sweep stops)")
         out = ["guide_action"] if visible_deg is None else ["guide_action", "guide_weight"]
         super().__init__(in_keys=["gaze_angles", "target_direction"], out_keys=out)
         self.register_buffer("deltas", deltas.detach().float().clone())
         self.limits = tuple(math.radians(x) for x in elevation_limits_deg)
         self.visible_cos = None if visible_deg is None else math.cos(math.radians(visible_deg))
+        level = self.deltas[:, 1].abs() < 1e-9
+        self.sweep_action = (
+            int(torch.where(level, self.deltas[:, 0], -math.inf).argmax()) if sweep else None
+        )
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         angles = next_tensordict["gaze_angles"]  # (..., 2)
@@ -113,10 +126,16 @@ class GuideAction(Transform):
         el = (angles[..., None, 1] + d[:, 1]).clamp(*self.limits)
         gaze = gaze_direction(az, el)
         cos = (gaze * target[..., None, :]).sum(-1)  # (..., n); argmax: first (stay) on ties
-        next_tensordict["guide_action"] = cos.argmax(-1)
+        toward = cos.argmax(-1)
+        next_tensordict["guide_action"] = toward
         if self.visible_cos is not None:
             now = (gaze_direction(angles[..., 0], angles[..., 1]) * target).sum(-1)
-            next_tensordict["guide_weight"] = (now >= self.visible_cos).to(torch.float32)
+            visible = now >= self.visible_cos
+            if self.sweep_action is None:
+                next_tensordict["guide_weight"] = visible.to(torch.float32)
+            else:
+                next_tensordict["guide_action"] = torch.where(visible, toward, self.sweep_action)
+                next_tensordict["guide_weight"] = torch.ones_like(now)
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -276,3 +277,27 @@ def test_guide_weight_marks_targets_in_sight_and_weights_the_guide_loss(panorama
     full = float(learner._guide_loss(batch))
     batch["guide_weight"] = torch.zeros_like(batch["guide_weight"])
     assert full > 0 and float(learner._guide_loss(batch)) == 0.0
+
+
+def test_guide_sweep_turns_one_way_out_of_sight_and_toward_the_target_in_sight():
+    from tensordict import TensorDict
+
+    from eyerl.render.geometry import gaze_direction
+
+    deltas = ACTION_SETS["paper"].deltas()
+    guide = GuideAction(deltas, (-60.0, 60.0), visible_deg=50.0, sweep=True)
+    # In sight on either side, then out of sight on either side (behind and left of the gaze).
+    away = torch.deg2rad(
+        torch.tensor([[30.0, 0.0], [-30.0, 0.0], [0.0, 40.0], [120.0, 0.0], [-120.0, 20.0]])
+    )
+    gaze = torch.deg2rad(torch.tensor([[0.0, 0.0]] * 4 + [[0.0, -10.0]]))
+    td = TensorDict(
+        {"gaze_angles": gaze, "target_direction": gaze_direction(away[:, 0], away[:, 1])},
+        batch_size=[5],
+    )
+    out = guide._call(td)
+    moves = torch.rad2deg(deltas[out["guide_action"]]).round().tolist()
+    assert moves == [[10.0, 0.0], [-10.0, 0.0], [0.0, 10.0], [10.0, 0.0], [10.0, 0.0]]
+    assert out["guide_weight"].tolist() == [1.0] * 5  # every step is taught
+    with pytest.raises(ValueError, match="sweep needs visible_deg"):
+        GuideAction(deltas, (-60.0, 60.0), sweep=True)
