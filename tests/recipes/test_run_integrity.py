@@ -24,7 +24,10 @@ def bt(monkeypatch):
     return load("bcrl_train")
 
 
-@pytest.mark.parametrize("field", ["iterations", "batch_size", "episode_steps"])
+@pytest.mark.parametrize(
+    "field",
+    ["iterations", "batch_size", "episode_steps", "checkpoint_every", "pasted_per_panorama"],
+)
 def test_zero_counts_are_refused_before_any_work(ss, tmp_path, field):
     out = tmp_path / "run"
     with pytest.raises(UsageError, match=f"--{field.replace('_', '-')} must be at least 1"):
@@ -96,4 +99,16 @@ def test_failed_resume_and_a_second_run_leave_the_run_intact(ss, tmp_path):
         ss.main(dataclasses.replace(smoke, seed=5))
     assert (run / "config.json").read_bytes() == config
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == checkpoints
+    assert not (run / LOCK_FILE).exists()
+
+
+def test_failed_bcrl_resume_leaves_config_and_hand_intact(bt, tmp_path):
+    run = tmp_path / "run"
+    smoke = dataclasses.replace(bt.PRESETS["smoke"], out=run, iterations=1, baselines=())
+    bt.main(smoke)
+    written = {name: (run / name).read_bytes() for name in ("config.json", "hand.json")}
+    # Resuming with another model fails at the load, after which nothing may have been written.
+    with pytest.raises(RuntimeError):
+        bt.main(dataclasses.replace(smoke, resume=True, model="cpu-bcrl"))
+    assert {name: (run / name).read_bytes() for name in written} == written
     assert not (run / LOCK_FILE).exists()
