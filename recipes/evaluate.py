@@ -43,7 +43,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from eyerl.data import list_panoramas, load_panorama
 from eyerl.data.scenes import scene_files
 from eyerl.envs import ACTION_SETS, make_search_env
-from eyerl.errors import run_cli
+from eyerl.errors import UsageError, run_cli
 from eyerl.eval import (
     ObjectSearchProtocol,
     SceneSearchProtocol,
@@ -232,6 +232,10 @@ class ObjectSearchEval:
     """Named held-out scene sets (eyerl.data.scenes.SCENE_SETS)."""
     seeds: int = 3
     """Repeats with different objects, start gazes and sampled actions; mean and std are reported."""
+    first_seed: int = 1000
+    """Seeds first_seed .. first_seed + seeds - 1 draw the pasted placements, start gazes and
+    actions. Pasted placements follow the env's seed, so seeds a training run used (0, 1, ...)
+    would paste objects where training did, and an eye that reads its gaze may remember them."""
     budget: int = 45
     """Steps the eye gets per object (the paper: 3 s at 15 Hz)."""
     trials: int = 8
@@ -240,6 +244,8 @@ class ObjectSearchEval:
 
     def __post_init__(self) -> None:
         check_positive(self, "seeds", "budget", "trials", "panorama_width")
+        if self.first_seed < 0:
+            raise UsageError(f"--first-seed must be >= 0, got {self.first_seed}")
 
 
 def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
@@ -254,7 +260,7 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
     for set_name, files in sets.items():
         results: dict[str, list[dict[str, float]]] = {name: [] for name in METHODS}
         curves: dict[str, list[np.ndarray]] = {name: [] for name in METHODS}
-        for seed in range(cfg.seeds):
+        for seed in range(cfg.first_seed, cfg.first_seed + cfg.seeds):
             for name in results:
                 # The same seed gives both methods the same objects and start gazes.
                 env, policy = eval_env(
@@ -294,7 +300,7 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
     meta = {
         "protocol": dataclasses.asdict(protocol),
         "sets": {name: [str(f) for f in files] for name, files in sets.items()},
-        "seeds": cfg.seeds,
+        "seeds": list(range(cfg.first_seed, cfg.first_seed + cfg.seeds)),
         "trials_per_seed": {name: cfg.trials * len(files) for name, files in sets.items()},
         "checkpoint": checkpoint_name(cfg.checkpoint),
     }

@@ -49,6 +49,11 @@ def load_fort(checkpoint: str | Path) -> tuple[FoRT, dict[str, Any]]:
             f"{config_file}: the run's config is missing (is {checkpoint} a recipe's run directory?)"
         )
     run = json.loads(config_file.read_text())
+    if run.get("model") not in MODELS:
+        raise ValueError(
+            f"{config_file}: model {run.get('model')!r} is not one of eyerl's presets "
+            f"{sorted(MODELS)} (a run made with a preset registered by its own script?)"
+        )
     model = MODELS[run["model"]]
     if run.get("random_backbone"):
         model = dataclasses.replace(

@@ -129,5 +129,6 @@ def test_evaluate_object_search_on_the_avp_smoke_checkpoint(tmp_path: Path) -> N
             else:
                 assert isinstance(row[key], float)
     assert results["meta"]["protocol"]["budget"] == 30
+    assert results["meta"]["seeds"] == [1000, 1001]  # never the seeds training pastes with
     for name in ("results.md", "ood-maps_success_by_step.png", "ood-maps_gaze_path.png"):
         assert (out / name).stat().st_size > 0

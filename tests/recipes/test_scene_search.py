@@ -49,6 +49,12 @@ def test_smoke_resume_and_evaluate(tmp_path):
     log = (tmp_path / "straight" / "log").rglob("*.csv")
     assert any("reward" in p.name for p in log)
 
+    # A run whose config names a model eyerl does not have: an error naming its config file.
+    config = resumed / "config.json"
+    config.write_text(config.read_text().replace('"model": "tiny"', '"model": "not-a-preset"'))
+    with pytest.raises(ValueError, match=r"config\.json: model 'not-a-preset' is not one of"):
+        load_fort(resumed)
+
     ev = load("evaluate")
     out = tmp_path / "eval"
     assert (
