@@ -172,6 +172,9 @@ class EyeGymConfig:
         sprite_radius_deg: angular radius range of pasted objects.
         pasted_per_panorama: how many sprite placements are baked per panorama (a pool drawn
             from at each reset; each costs one prepared texture in memory).
+        paste_seed: None (the placements follow the env's seed), or the seed of the placements
+            alone: training runs with different seeds then share one set of placements (and
+            their feature tables), as they share the scenes.
         demos: demo-mode playback (speed-up, chunks, frame source).
     """
 
@@ -191,6 +194,7 @@ class EyeGymConfig:
     start_away_deg: tuple[float, float] | None = None
     sprite_radius_deg: tuple[float, float] = (4.0, 8.0)
     pasted_per_panorama: int = 4
+    paste_seed: int | None = None
     demos: DemoModeConfig = field(default_factory=DemoModeConfig)
 
     def __post_init__(self) -> None:
@@ -371,6 +375,7 @@ class EyeGym(EnvBase):
         cfg, out = self.config, []
         sprite = disc_sprite()
         lo, hi = cfg.dynamics.elevation_limits_deg
+        rng = self.rng if cfg.paste_seed is None else torch.Generator().manual_seed(cfg.paste_seed)
         for i, (path, image) in enumerate(zip(self.files, images, strict=True)):
             objects = load_objects(path)
             if objects:
@@ -379,7 +384,7 @@ class EyeGym(EnvBase):
                 self._texture_panorama.append(i)
                 continue
             for _ in range(cfg.pasted_per_panorama):
-                u = torch.rand(3, generator=self.rng, dtype=torch.float64).tolist()
+                u = torch.rand(3, generator=rng, dtype=torch.float64).tolist()
                 radius = math.radians(
                     cfg.sprite_radius_deg[0]
                     + u[2] * (cfg.sprite_radius_deg[1] - cfg.sprite_radius_deg[0])

@@ -30,14 +30,19 @@ PRESETS: dict[str, SearchConfig] = {
 PRESETS["release"] = dataclasses.replace(PRESETS["release"], reward="angle", episode_steps=100)
 # On the lattice tables: one object per 45-step episode (the protocol's budget), no retargeting
 # (an object lives in its own pasted texture), the paper's reward alone; each episode starts
-# looking away from the object, as the protocol does, and the guide loss teaches only steps with
-# the object in sight (docs/search.md: held-out success 0.29 -> 0.45 on mosaics with both).
+# looking away from the object, as the protocol does. The guide loss teaches the move toward the
+# object where it is in sight and a sweep (one fixed turn, learnable without memory) where it is
+# not; 16 placements per scene, shared by every training seed (docs/search.md: held-out success
+# on mosaics 0.29 from anywhere, 0.47 starting away, 0.44 with the sweep, 0.61 with 12
+# placements, 0.69 with 16).
 for _name in ("cpu-search", "smoke-search"):
+    search = _name == "cpu-search"
     PRESETS[_name] = dataclasses.replace(
         PRESETS[_name], retarget_steps=0, target_offset_deg=None, match_bonus=0.0, curve_every=0,
-        episode_steps=45 if _name == "cpu-search" else PRESETS[_name].episode_steps,
-        iterations=80 if _name == "cpu-search" else PRESETS[_name].iterations,
-        start_away_deg=(70.0, 150.0), guide_visible_deg=50.0,
+        episode_steps=45 if search else PRESETS[_name].episode_steps,
+        iterations=80 if search else PRESETS[_name].iterations,
+        start_away_deg=(70.0, 150.0), guide_visible_deg=50.0, guide_sweep=True,
+        pasted_per_panorama=16 if search else 4, paste_seed=0,
     )  # fmt: skip
 
 if __name__ == "__main__":

@@ -90,6 +90,9 @@ class SearchConfig:
     pasted_per_panorama: int = 4
     """Object search on panoramas without objects: sprite placements baked per panorama (each
     is one more texture, and on --tables one more feature table, to build and hold)."""
+    paste_seed: int | None = None
+    """Seed of the pasted placements alone (None: the run's --seed): runs with other seeds
+    then share the placements and their cached tables. Evaluation pastes with seeds 1000 on."""
     guide_sweep: bool = False
     """With --guide-visible-deg: where the target is out of sight, the guide teaches a sweep
     (the largest +azimuth move) instead of nothing (eyerl.rewards.GuideAction)."""
@@ -244,7 +247,7 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
         target_elevation_limits_deg=cfg.target_elevation_limits_deg,
         target_fov_deg=cfg.target_fov_deg, match_bonus=cfg.match_bonus, tables=tables,
         elevation_limits_deg=cfg.elevation_limits_deg, start_away_deg=cfg.start_away_deg,
-        pasted_per_panorama=cfg.pasted_per_panorama,
+        pasted_per_panorama=cfg.pasted_per_panorama, paste_seed=cfg.paste_seed,
     )  # fmt: skip
     if tables is None:
         bb = fort.backbone

@@ -90,3 +90,19 @@ def test_object_search_can_start_looking_away_from_the_object(panoramas_dir):
     with pytest.raises(ValueError, match="start_away_deg needs task='object_search'"):
         make_search_env([panoramas_dir / "venice_sunset_1024x512.hdr"], start_away_deg=(70.0, 150.0),
                         **{**kw, "task": "scene_search"})  # fmt: skip
+
+
+def test_paste_seed_fixes_the_placements_whatever_the_env_seed(panoramas_dir):
+    def placements(seed: int, paste_seed: int | None) -> list[tuple[float, float, float]]:
+        env = make_search_env(
+            [panoramas_dir / "jordan_pond_4096x2048.jpg"], batch_size=2, seed=seed,
+            task="object_search", panorama_width=256, pasted_per_panorama=3,
+            pyramid=FovealPyramid(levels=2, resolution=32, fovea_px=480.0), paste_seed=paste_seed,
+        )  # fmt: skip
+        objects = env.base_env._objects
+        return [(o.azimuth, o.elevation, o.radius) for objs in objects for o in objs]
+
+    shared = placements(0, paste_seed=7)
+    assert len(shared) == 3 and placements(1, paste_seed=7) == shared  # training seeds share them
+    assert placements(0, paste_seed=8) != shared
+    assert placements(0, None) != placements(1, None)  # by default they follow the env's seed
