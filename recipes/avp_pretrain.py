@@ -32,9 +32,9 @@ PRESETS["release"] = dataclasses.replace(PRESETS["release"], reward="angle", epi
 # (an object lives in its own pasted texture), the paper's reward alone; each episode starts
 # looking away from the object, as the protocol does. The guide loss teaches the move toward the
 # object where it is in sight and a sweep (one fixed turn, learnable without memory) where it is
-# not; 16 placements per scene, shared by every training seed (docs/search.md: held-out success
-# on mosaics 0.29 from anywhere, 0.47 starting away, 0.44 with the sweep, 0.61 with 12
-# placements, 0.69 with 16).
+# not; 16 placements per scene, shared by every training seed (docs/search.md, held-out success
+# on mosaics: 0.47 starting away with 4 placements; with the sweep 0.33 at 4 placements, 0.61 at
+# 12, 0.67 +- 0.04 at 16 over 3 training seeds).
 for _name in ("cpu-search", "smoke-search"):
     search = _name == "cpu-search"
     PRESETS[_name] = dataclasses.replace(
