@@ -78,7 +78,9 @@ METHODS = ("policy", "random_walk", "oracle")
 
 def method_policy(name: str, env, policy):
     """The policy a table row runs on ``env``: the eye, None (the random walk) or the oracle."""
-    return {"policy": policy, "random_walk": None, "oracle": oracle_policy(env)}[name]
+    if name == "policy":
+        return policy
+    return None if name == "random_walk" else oracle_policy(env)
 
 
 def _pair(value) -> tuple[float, float] | None:
@@ -247,6 +249,11 @@ class ObjectSearchEval:
         if self.first_seed < 0:
             raise UsageError(f"--first-seed must be >= 0, got {self.first_seed}")
 
+    @property
+    def seed_list(self) -> list[int]:
+        """The evaluation seeds, first_seed on."""
+        return list(range(self.first_seed, self.first_seed + self.seeds))
+
 
 def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
     """{set: {"policy": metrics, "random_walk": metrics, "oracle": metrics}}. Pasted placements
@@ -260,7 +267,7 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
     for set_name, files in sets.items():
         results: dict[str, list[dict[str, float]]] = {name: [] for name in METHODS}
         curves: dict[str, list[np.ndarray]] = {name: [] for name in METHODS}
-        for seed in range(cfg.first_seed, cfg.first_seed + cfg.seeds):
+        for seed in cfg.seed_list:
             for name in results:
                 # The same seed gives both methods the same objects and start gazes.
                 env, policy = eval_env(
@@ -300,7 +307,7 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
     meta = {
         "protocol": dataclasses.asdict(protocol),
         "sets": {name: [str(f) for f in files] for name, files in sets.items()},
-        "seeds": list(range(cfg.first_seed, cfg.first_seed + cfg.seeds)),
+        "seeds": cfg.seed_list,
         "trials_per_seed": {name: cfg.trials * len(files) for name, files in sets.items()},
         "checkpoint": checkpoint_name(cfg.checkpoint),
     }
