@@ -20,6 +20,7 @@ Usage:
     python recipes/scene_search.py --preset cpu-search --out runs/search
     python recipes/scene_search.py --preset cpu-search --out runs/search --resume   # continue exactly
     python recipes/scene_search.py --preset paper --tables --random-backbone --device cpu --out runs/p
+    torchrun --standalone --nproc-per-node 2 recipes/scene_search.py --preset cpu-search --out runs/ddp
 
 Writes RUN_DIR/checkpoints/ (rotated; models, optimiser, schedule, collector and RNG state),
 RUN_DIR/log/ (CSV; TensorBoard or W&B with --logger), RUN_DIR/config.json, RUN_DIR/curve.json
@@ -56,6 +57,14 @@ from eyerl.rewards import GuideAction
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
 from eyerl.train.checkpoint import Progress, latest, resume_checkpoint, rotation, save_checkpoint
 from eyerl.train.cli import preset_cli
+from eyerl.train.distributed import (
+    DistContext,
+    RankLocal,
+    assert_synchronised,
+    broadcast_parameters,
+    init_distributed,
+    shutdown_distributed,
+)
 from eyerl.train.features import PyramidFeatures
 from eyerl.train.logging import LoggerKind, make_logger
 from eyerl.train.preflight import (
@@ -227,8 +236,11 @@ def check_config(cfg: SearchConfig) -> None:
         check_weights(model_config(cfg))
 
 
-def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episode_steps=None):
-    """The training env (or, with ``panoramas``, one over other scenes, e.g. for the curve)."""
+def make_env(
+    cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episode_steps=None, seed=None
+):
+    """The training env (or, with ``panoramas``, one over other scenes, e.g. for the curve);
+    ``seed``: its random stream (default ``cfg.seed``; under DDP each rank's own)."""
     files = panoramas or (
         scene_files(cfg.scenes, cfg.panorama_width) if cfg.scenes else list(cfg.panoramas)
     )
@@ -240,7 +252,7 @@ def make_env(cfg: SearchConfig, fort, panoramas=None, *, batch_size=None, episod
         tables = table_builder(fort, lattice)
     env = make_search_env(
         files, batch_size=batch_size or cfg.batch_size, task=cfg.task, reward=cfg.reward, device=cfg.device,
-        seed=cfg.seed, pyramid=fort.config.pyramid, episode_steps=episode_steps or cfg.episode_steps,
+        seed=cfg.seed if seed is None else seed, pyramid=fort.config.pyramid, episode_steps=episode_steps or cfg.episode_steps,
         panorama_width=cfg.panorama_width, action_set=cfg.action_set, continuous_start=not cfg.lattice,
         target_offset_deg=cfg.target_offset_deg, retarget_steps=cfg.retarget_steps,
         target_jumps_deg=cfg.target_jumps_deg, target_jumps_from_last=cfg.target_jumps_from_last,
@@ -267,42 +279,62 @@ def make_eye(fort, env):
 
 @owns_run_dir(check_config)
 def main(cfg: SearchConfig) -> Path:
+    """Train ``cfg``'s run (under torchrun: data-parallel, one env batch per rank); returns
+    its latest checkpoint."""
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     quiet_torchrl()
-    torch.manual_seed(cfg.seed)
+    ctx = init_distributed(cfg.device)
+    try:
+        return train(cfg, ctx)
+    finally:
+        shutdown_distributed(ctx)
 
-    # The model, the env (its feature tables or cache built with the model's frozen backbone),
-    # the learner.
+
+def train(cfg: SearchConfig, ctx: DistContext) -> Path:
+    # The model (the same initial weights on every rank), the env (its feature tables or cache
+    # built with the model's frozen backbone; each rank its own stream), the learner.
+    torch.manual_seed(cfg.seed)
     fort = make_fort(cfg).to(cfg.device)
-    env = make_env(cfg, fort)
+    broadcast_parameters(fort, ctx)
+    if ctx.rank > 0:  # each rank samples its own actions and minibatches (rank 0, and a
+        torch.manual_seed(ctx.seed(cfg.seed))  # single process, go on from the model's init)
+    env = make_env(cfg, fort, seed=ctx.seed(cfg.seed))
     eye = make_eye(fort, env)
     actor = eye.get_policy_operator()
-    learner = PPOLearner.shared(eye, cfg.ppo, total_iterations=cfg.iterations)  # one trunk pass
-    frames = cfg.batch_size * cfg.episode_steps  # whole, aligned episodes per batch
+    learner = PPOLearner.shared(  # one trunk pass per minibatch, gradients averaged over ranks
+        eye, cfg.ppo, total_iterations=cfg.iterations, reduce_gradients=ctx.reduce_gradients
+    )
+    frames = cfg.batch_size * cfg.episode_steps  # whole, aligned episodes per batch (per rank)
     collector = Collector(
         env, actor, frames_per_batch=frames, total_frames=-1, reset_at_each_iter=True
     )
-    curve = Curve(cfg, fort) if cfg.curve_every else None
+    curve = Curve(cfg, fort) if cfg.curve_every and ctx.is_main else None
 
-    # Checkpoints: everything needed to continue exactly.
+    # Checkpoints: everything needed to continue exactly, on every rank: the shared state once,
+    # each rank's RNGs and env stream (rank 0 writes them all).
     progress = Progress(iteration=0)
     ckpt = make_checkpoint(
         fort=fort,
         learner=learner,
         collector=collector,
-        env_rng=GeneratorState(env.base_env.rng),
         progress=progress,
+        per_rank=RankLocal(ctx, env_rng=GeneratorState(env.base_env.rng)),
     )
     rotate = rotation(cfg.out)
     if cfg.resume:
         ckpt.load(resume_checkpoint(cfg.out))
-    write_run_config(cfg.out, {"recipe": "scene_search", **_jsonable(cfg)})  # after the load
-    logger = make_logger(cfg.logger, cfg.out / "log", exp_name=cfg.task)
+    logger = None
+    if ctx.is_main:  # only after the load: a failed --resume leaves the run as it was
+        write_run_config(cfg.out, {"recipe": "scene_search", **_jsonable(cfg)})
+        logger = make_logger(cfg.logger, cfg.out / "log", exp_name=cfg.task)
 
     # The loop: collect whole episodes, update the eye, log, checkpoint, measure the curve.
     start = progress["iteration"]
-    bar = tqdm(total=cfg.iterations, initial=start, desc=cfg.task.replace("_", " "), unit="it")
+    bar = tqdm(
+        total=cfg.iterations, initial=start, desc=cfg.task.replace("_", " "), unit="it",
+        disable=not ctx.is_main,
+    )  # fmt: skip
     batches = iter(collector)
     for it in range(start, cfg.iterations):
         t0 = time.perf_counter()
@@ -312,23 +344,26 @@ def main(cfg: SearchConfig) -> Path:
         del batch
         gc.collect()  # the batch's TensorDicts sit in reference cycles: free them now, not GBs later
         metrics["reward"] = reward
-        metrics["frames_per_s"] = frames / (time.perf_counter() - t0)
+        metrics["frames_per_s"] = frames * ctx.world_size / (time.perf_counter() - t0)
+        metrics = ctx.mean(metrics)
         if curve is not None and ((it + 1) % cfg.curve_every == 0 or it + 1 == cfg.iterations):
-            metrics["val_exact_match"] = curve.measure(frames=(it + 1) * frames)
-        for key, value in metrics.items():
-            logger.log_scalar(key, value, step=it)
+            metrics["val_exact_match"] = curve.measure(frames=(it + 1) * frames * ctx.world_size)
+        if logger is not None:
+            for key, value in metrics.items():
+                logger.log_scalar(key, value, step=it)
         progress["iteration"] = it + 1
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations:
-            save_checkpoint(rotate, ckpt, it + 1)
+            save_checkpoint(rotate, ckpt, it + 1, ctx)  # every rank: each hands over its streams
         bar.set_postfix(
             reward=f"{metrics['reward']:.3f}", fps=f"{metrics['frames_per_s']:.0f}",
             **({"val_match": f"{curve.last:.2f}"} if curve is not None and curve.points else {}),
         )  # fmt: skip
         bar.update()
     bar.close()
-    if cfg.video:  # before shutdown, which closes the env
+    if cfg.video and ctx.is_main:  # before shutdown, which closes the env
         write_search_rollout(env, actor, cfg.out / "rollout.mp4", steps=cfg.episode_steps)
     collector.shutdown()
+    assert_synchronised(fort, ctx)
     return latest(cfg.out)
 
 

@@ -5,11 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
-import socket
-import subprocess
-import sys
 
 import numpy as np
 import torch
@@ -18,8 +14,7 @@ from tensordict.nn import TensorDictModuleBase
 from eyerl.hardware.codec import CommandKind
 from eyerl.train.bcrl import GazeHold
 from tests.recipes.test_scene_search import RECIPES, fort_weights, load
-
-ROOT = RECIPES.parent
+from tests.recipes.torchrun import rank_states, torchrun_two_nodes
 
 
 def test_smoke_resume_and_evaluate(tmp_path):
@@ -126,65 +121,6 @@ def test_eye_warmup_and_hand_replay_resume_exactly(tmp_path):
     shutil.rmtree(resumed / "checkpoints" / last.name)
     bt.main(dataclasses.replace(smoke, out=resumed, resume=True))
     assert torch.equal(fort_weights(straight), fort_weights(resumed))
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def torchrun_two_nodes(recipe: str, *args: str, timeout: float = 240) -> None:
-    """Two launches of torchrun, one per "node", rendezvous on loopback, gloo over lo."""
-    port = free_port()
-    env = {
-        **os.environ,
-        "OMP_NUM_THREADS": "1",
-        "PYTHONUNBUFFERED": "1",
-        "GLOO_SOCKET_IFNAME": "lo",
-    }
-    procs = []
-    for rank in (0, 1):
-        cmd = [
-            sys.executable, "-m", "torch.distributed.run", "--nnodes", "2", "--nproc-per-node",
-            "1", "--node-rank", str(rank), "--master-addr", "127.0.0.1", "--master-port",
-            str(port), str(RECIPES / recipe), *args,
-        ]  # fmt: skip
-        out = subprocess.PIPE
-        procs.append(
-            subprocess.Popen(
-                cmd, env=env, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True
-            )
-        )
-    try:
-        logs = [p.communicate(timeout=timeout)[0] for p in procs]
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-    for rank, (p, log) in enumerate(zip(procs, logs, strict=True)):
-        assert p.returncode == 0, f"node {rank}:\n{log[-4000:]}"
-
-
-class Captured:
-    """Reads one component's saved state out of a checkpoint."""
-
-    state: dict
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.state = state
-
-
-def rank_states(checkpoint) -> dict:
-    from torchrl.checkpoint import Checkpoint
-
-    captured = Captured()
-    Checkpoint(per_rank=captured).load(checkpoint, strict="ignore")
-    return captured.state
 
 
 def test_torchrun_two_nodes_gloo_resumes_exactly_on_every_rank(tmp_path):

@@ -176,3 +176,47 @@ def test_avp_object_search_smoke(tmp_path):
     path = avp.main(cfg)
     assert path.exists()
     assert json.loads((tmp_path / "avp" / "config.json").read_text())["task"] == "object_search"
+
+
+@pytest.mark.timeout(900)
+def test_torchrun_two_nodes_gloo_search_resumes_exactly_on_every_rank(tmp_path):
+    # Scene search on the lattice tables, 2 nodes x 1 process on loopback: the curve counts the
+    # frames of both ranks, each rank has its own streams, and a job interrupted after
+    # iteration 2 resumes to the same weights and streams on every rank, rank 1's included.
+    from tests.recipes.torchrun import rank_states, torchrun_two_nodes
+
+    smoke = ["--preset", "smoke-search", "--iterations", "4", "--checkpoint-every", "2"]
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    torchrun_two_nodes("scene_search.py", *smoke, "--no-video", "--out", str(straight))
+    curve = json.loads((straight / "curve.json").read_text())
+    assert [p[0] for p in curve["points"]] == [64.0, 128.0, 192.0, 256.0]  # 2 ranks x 4 x 8
+    last = sorted((straight / "checkpoints").iterdir())[-1]
+    saved = rank_states(last)
+    assert int(saved["world_size"]) == 2
+    for key in ("rng", "env_rng"):
+        a, b = (saved[f"rank{r}"][key] for r in (0, 1))
+        a, b = (s["torch_cpu"] if key == "rng" else s["state"] for s in (a, b))
+        assert not torch.equal(a, b)  # each rank its own stream
+
+    shutil.copytree(straight, resumed)
+    shutil.rmtree(resumed / "checkpoints" / last.name)
+    torchrun_two_nodes("scene_search.py", *smoke, "--no-video", "--out", str(resumed), "--resume")
+    assert torch.equal(fort_weights(straight), fort_weights(resumed))
+    assert json.loads((resumed / "curve.json").read_text())["points"] == curve["points"]
+    again = rank_states(sorted((resumed / "checkpoints").iterdir())[-1])
+    for rank in ("rank0", "rank1"):
+        assert torch.equal(again[rank]["rng"]["torch_cpu"], saved[rank]["rng"]["torch_cpu"])
+        assert torch.equal(again[rank]["env_rng"]["state"], saved[rank]["env_rng"]["state"])
+
+
+@pytest.mark.timeout(900)
+def test_torchrun_two_nodes_avp_object_search(tmp_path):
+    # AVP's object search runs the same loop under torchrun; the ranks end with equal weights
+    # (the recipe asserts it) and rank 0 alone writes the run.
+    from tests.recipes.torchrun import torchrun_two_nodes
+
+    out = tmp_path / "avp"
+    args = ["--preset", "smoke-search", "--iterations", "2", "--no-video", "--out", str(out)]
+    torchrun_two_nodes("avp_pretrain.py", *args)
+    assert json.loads((out / "config.json").read_text())["task"] == "object_search"
+    assert [p.name for p in (out / "checkpoints").iterdir()]
