@@ -464,9 +464,12 @@ class FoRT(nn.Module):
         obs: TensorDictBase,
         state: StepState | None,
         streams: tuple[str, ...] = ("eye", "hand"),
+        rows: Tensor | None = None,
     ) -> tuple[dict[str, Tensor], StepState]:
         """(B,) observations of one step -> the outputs of :meth:`sequence` without T, and the
-        updated state. ``state`` None (or of another batch size) starts fresh."""
+        updated state. ``state`` None (or of another batch size) starts fresh. ``rows`` (B,)
+        bool: only these rows' memory takes the step (e.g. the rows a partial reset restarted);
+        the others keep theirs."""
         gaze = obs.get("gaze")
         b, dev = gaze.shape[0], gaze.device
         if state is None or state.rows != b:
@@ -475,6 +478,7 @@ class FoRT(nn.Module):
         if "is_init" in obs.keys():
             init = obs.get("is_init").reshape(b).to(dev)
         keep = ~init
+        advance = None if rows is None else rows.reshape(b).to(dev)
         target = self._step_target(obs, state, init)
         feats = self._features(obs, b) if self._reads_features(obs, streams) else None
         images = (
@@ -491,8 +495,15 @@ class FoRT(nn.Module):
             x = stream.inputs(base)
             history = [torch.where(keep[:, None, None, None], h, 0.0) for h in state.history[name]]
             valid = torch.cat((state.valid[name] & keep[:, None], keep.new_ones(b, 1)), 1)
-            h, state.history[name] = stream.step(x, images, history, valid)
-            state.valid[name] = valid[:, 1:]
+            h, new_history = stream.step(x, images, history, valid)
+            new_valid = valid[:, 1:]
+            if advance is not None:
+                new_history = [
+                    torch.where(advance[:, None, None, None], n, old)
+                    for n, old in zip(new_history, state.history[name], strict=True)
+                ]
+                new_valid = torch.where(advance[:, None], new_valid, state.valid[name])
+            state.history[name], state.valid[name] = new_history, new_valid
             out.update(self._heads(name, h))
         return out, state
 

@@ -97,6 +97,16 @@ class FoRTTrunk(TensorDictModuleBase):
         """Forget the step-mode memory (the next step starts fresh in every row)."""
         self.state = None
 
+    def observe(self, tensordict: TensorDictBase, rows: Tensor | None = None) -> None:
+        """Take one (B,) step into the step-mode memory without writing outputs: e.g. a reset's
+        observation, which a reward's step-mode module must see as the sequence mode does.
+        ``rows`` (B,) bool: only these rows take it (the rest keep their memory). A no-op for
+        memoryless streams."""
+        if self.memoryless:
+            return
+        obs = tensordict if self.tables is None else self._lookup(tensordict)
+        _, self.state = self.fort.step(obs, self.state, self.streams, rows=rows)
+
     def prepare(self, batch: TensorDictBase) -> TensorDictBase:
         """Write the streams' parameter-free readout inputs into a collected ``batch`` and its
         "next" (in place; a no-op unless :attr:`precomputable`), so that GAE's value pass and

@@ -12,7 +12,9 @@ Chunk rows past the demo's end ("demo_chunk_valid" False) are left out of both p
 is 0 on paused steps and where no row is valid.
 
 The hand stays the trainer's: the transform keeps it in a plain list, so its weights are neither
-in the env's ``state_dict`` nor moved by ``env.to``.
+in the env's ``state_dict`` nor moved by ``env.to``. A hand with step-mode memory (window > 1)
+also takes each reset's observation (:meth:`HandReward._reset`), so it sees an episode from its
+first observation on, as the sequence-mode hand of BC and of the evaluation does.
 """
 
 from __future__ import annotations
@@ -149,6 +151,28 @@ class HandReward(Transform):
         both = torch.stack((chunk.to(joints.dtype), obs["demo_chunk"]))
         pred, demo = self.paths(both, joints.expand(2, *joints.shape)).unbind(0)
         return masked_path_distance(pred, demo, obs["demo_chunk_valid"], self.distance)
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        """A hand with step-mode memory (a window > 1) takes the reset observation of the rows
+        that restart ("is_init"; every row without it), as the sequence-mode hand of BC and of
+        the evaluation sees an episode from its first observation on; it also forgets the
+        previous episode there. Memoryless hands and plain functions have nothing to do."""
+        observe = getattr(self.hand, "observe", None)
+        if observe is None:
+            return tensordict_reset
+        obs = tensordict_reset.copy()
+        b = obs.batch_size
+        rows = (
+            obs.get("is_init").reshape(b).clone()
+            if "is_init" in obs.keys()
+            else torch.ones(b, dtype=torch.bool, device=obs.device)
+        )
+        obs.set("is_init", rows.reshape(*b, 1))
+        with torch.no_grad(), eval_mode(self.hand):
+            observe(obs, rows)
+        return tensordict_reset
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         d = self.distances(next_tensordict, self.predict(next_tensordict))

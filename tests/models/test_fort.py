@@ -50,6 +50,31 @@ def test_step_state_resets_rows_at_is_init(tiny_fort, tiny_config):
     assert (out["logits"][1] - cont["logits"][0]).abs().max() > 1e-4
 
 
+@torch.no_grad()
+def test_step_rows_advance_only_the_chosen_rows_memory(tiny_fort, tiny_config):
+    # A partial reset: row 0 restarts on a new observation, row 1 keeps its episode. With
+    # rows=[True, False] the step touches row 0's memory alone, so row 1 then goes on exactly
+    # as if that step had never been taken, and row 0 as if it had.
+    obs = random_obs(tiny_config, 2, 6)
+    state = None
+    for t in range(3):
+        _, state = tiny_fort.step(obs[:, t], state)
+    before = [h.clone() for h in state.history["eye"]]
+    restart = obs[:, 3].clone()
+    restart["is_init"][:] = True
+    _, state = tiny_fort.step(restart, state, rows=torch.tensor([True, False]))
+    for h, old in zip(state.history["eye"], before, strict=True):
+        assert torch.equal(h[1], old[1]) and not torch.equal(h[0], old[0])
+    out, _ = tiny_fort.step(obs[:, 4], state)
+    _, restarted = tiny_fort.step(restart[:1], None)
+    alone, _ = tiny_fort.step(obs[:1, 4], restarted)
+    torch.testing.assert_close(out["logits"][0], alone["logits"][0], atol=1e-6, rtol=0)
+    kept = None
+    for t in (0, 1, 2, 4):
+        one, kept = tiny_fort.step(obs[1:2, t], kept)
+    torch.testing.assert_close(out["logits"][1], one["logits"][0], atol=1e-6, rtol=0)
+
+
 @pytest.fixture
 def shallow_fort(tiny_config) -> FoRT:
     """One eye block: the per-block attention rules become end-to-end rules."""

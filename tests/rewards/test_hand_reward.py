@@ -93,3 +93,37 @@ def test_chamfer_option_and_bad_names(dataset):
     empty = TensorDict({}, batch_size=[2])
     with pytest.raises(KeyError):
         hand_reward_of(env)._call(empty)
+
+
+def test_windowed_hand_reward_equals_the_sequence_mode_hand_over_episodes(dataset):
+    # A hand with an 8-step window (longer than the paused start): the reward's step-mode hand must see what the sequence-mode
+    # hand (the evaluation's, BC's) sees, the reset observation included, and forget the
+    # previous episode at a reset. Two episodes in a row, each checked against its sequence.
+    import dataclasses
+
+    from eyerl.models import StreamConfig
+    from eyerl.rewards.hand import eval_mode
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(PRESETS["tiny"], hand=StreamConfig(depth=1, window=8))
+    fort = cfg.setup()
+    env = make_bcrl_env(dataset, fort, make_hand_module(fort), PLAYBACK, batch_size=2, seed=3)
+    reward = hand_reward_of(env)
+    reference = make_hand_module(fort)
+    keys = ["pyramid_features", "gaze", "proprio", "is_init"]
+    steps = PLAYBACK.episode_steps - 1
+    for _ in range(2):
+        td = env.rollout(steps, break_when_any_done=False)  # starts with a reset
+        seq = torch.cat((td[:, :1].select(*keys), td["next"].select(*keys, strict=False)), 1)
+        if "is_init" not in td["next"].keys():
+            seq["is_init"] = torch.zeros(*seq.shape, 1, dtype=torch.bool)
+            seq["is_init"][:, 0] = True
+        with torch.no_grad(), eval_mode(reference):
+            chunks = reference(seq)["hand_chunk"][:, 1:]  # the chunk after each step
+        live = ~td["next", "paused"].squeeze(-1)
+        for t in range(steps):
+            nxt = td["next"][:, t]
+            want = -reward.distances(nxt, chunks[:, t])
+            got = td["next", "reward"][:, t].squeeze(-1)
+            torch.testing.assert_close(got[live[:, t]], want[live[:, t]].float(), atol=1e-5, rtol=0)
+        assert live.any()
