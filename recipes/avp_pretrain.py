@@ -10,6 +10,7 @@ Usage:
     python recipes/avp_pretrain.py --preset cpu-demo --out runs/avp
     python recipes/avp_pretrain.py --preset release --out runs/avp --resume
     python recipes/avp_pretrain.py --preset cpu-search --out runs/avp   # lattice tables, ~4 min
+    python recipes/avp_pretrain.py --preset bcrl-init --out runs/avp_bcrl   # then bcrl_train --init
 """
 
 from __future__ import annotations
@@ -44,6 +45,13 @@ for _name in ("cpu-search", "smoke-search"):
         start_away_deg=(70.0, 150.0), guide_visible_deg=50.0, guide_sweep=True,
         pasted_per_panorama=16 if search else 4, paste_seed=0,
     )  # fmt: skip
+
+# BC-RL's eye, pretrained: the cpu-bcrl model (bcrl_train's cpu-demo) searches for the disc the
+# synthetic demos' arm reaches, pasted into the training scenes, without being shown it (a zero
+# target token, as in BC-RL), so `bcrl_train.py --init RUN` starts from an eye that finds it.
+PRESETS["bcrl-init"] = dataclasses.replace(
+    PRESETS["cpu-search"], model="cpu-bcrl", read_target=False
+)
 
 if __name__ == "__main__":
     run_cli(lambda: main(preset_cli(PRESETS, default="cpu-demo")))

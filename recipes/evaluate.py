@@ -118,7 +118,10 @@ def eval_env(
         bb = fort.backbone
         env.append_transform(PyramidFeatures(bb, bb.grid**2, bb.channels))
     table = env.base_env.tables
-    eye = make_eye_operator(fort, precomputed_features=table is None, tables=table)
+    eye = make_eye_operator(
+        fort, precomputed_features=table is None, tables=table,
+        read_target=run.get("read_target", True),
+    )  # fmt: skip
     return env, eye.get_policy_operator()
 
 

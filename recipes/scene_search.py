@@ -107,6 +107,10 @@ class SearchConfig:
     (the largest +azimuth move) instead of nothing (eyerl.rewards.GuideAction)."""
     model: str = "cpu-demo"
     """FoRT preset (eyerl.models.PRESETS; its pyramid is the env's)."""
+    read_target: bool = True
+    """Show the eye the target (its view's token). --no-read-target: a zero target token, as
+    BC-RL's eye has, so object search on the task's one kind of object (the synthetic demos'
+    disc) pretrains an eye for ``bcrl_train --init`` that finds it unprompted."""
     random_backbone: bool = False
     """Random backbone weights (no weights file: smoke tests and speed checks only)."""
     panoramas: tuple[Path, ...] = tuple(assets_dir() / n for n in TRAIN_PANORAMAS)
@@ -227,6 +231,11 @@ def check_config(cfg: SearchConfig) -> None:
     readout = MODELS[cfg.model].eye.readout
     if cfg.ppo.minibatch_frames and (readout is None or readout.mode != "head"):
         raise ValueError(f"--ppo.minibatch-frames: the {cfg.model!r} eye has a memory; use 0")
+    if not cfg.read_target and readout is not None and readout.inputs == "similarity":
+        raise ValueError(
+            f"--no-read-target: the {cfg.model!r} eye compares the view with the target; "
+            "pick a model whose eye does not (e.g. --model cpu-bcrl)"
+        )
     if cfg.tables and not cfg.lattice:
         raise ValueError("--tables needs --lattice (gazes on the action lattice)")
     if cfg.guide_sweep and (cfg.guide_visible_deg is None or not cfg.ppo.guide_coeff):
@@ -271,10 +280,12 @@ def make_env(
     return env
 
 
-def make_eye(fort, env):
+def make_eye(cfg: SearchConfig, fort, env):
     """The eye's ActorValueOperator, reading whatever the env emits (table rows or features)."""
     tables = env.base_env.tables
-    return make_eye_operator(fort, precomputed_features=tables is None, tables=tables)
+    return make_eye_operator(
+        fort, precomputed_features=tables is None, tables=tables, read_target=cfg.read_target
+    )
 
 
 @owns_run_dir(check_config)
@@ -300,7 +311,7 @@ def train(cfg: SearchConfig, ctx: DistContext) -> Path:
     if ctx.rank > 0:  # each rank samples its own actions and minibatches (rank 0, and a
         torch.manual_seed(ctx.seed(cfg.seed))  # single process, go on from the model's init)
     env = make_env(cfg, fort, seed=ctx.seed(cfg.seed))
-    eye = make_eye(fort, env)
+    eye = make_eye(cfg, fort, env)
     actor = eye.get_policy_operator()
     learner = PPOLearner.shared(  # one trunk pass per minibatch, gradients averaged over ranks
         eye, cfg.ppo, total_iterations=cfg.iterations, reduce_gradients=ctx.reduce_gradients
@@ -377,7 +388,7 @@ class Curve:
         files = scene_files(cfg.curve_scenes, cfg.panorama_width)
         steps = 24 * protocol.steps_per_target
         self.env = make_env(cfg, fort, files, batch_size=len(files), episode_steps=steps)
-        self.fort, self.protocol = fort, protocol
+        self.cfg, self.fort, self.protocol = cfg, fort, protocol
         old = json.loads(self.path.read_text()) if cfg.resume and self.path.exists() else {}
         self.points: list[list[float]] = old.get("points", [])
         self.random_walk = old.get("random_walk")
@@ -398,7 +409,7 @@ class Curve:
         return summarize(trace)["exact_match"]
 
     def measure(self, frames: int) -> float:
-        policy = make_eye(self.fort, self.env).get_policy_operator()
+        policy = make_eye(self.cfg, self.fort, self.env).get_policy_operator()
         state = torch.random.get_rng_state()  # sampled actions must not shift training's stream
         value = self._exact(policy)
         torch.random.set_rng_state(state)

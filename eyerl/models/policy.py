@@ -52,7 +52,9 @@ class FoRTTrunk(TensorDictModuleBase):
         fort: the model (shared by every trunk built on it).
         streams: which of "eye" and "hand" to run; the image tokens are computed once for all.
 
-    "target_view", "is_init" and "pyramid_features" are optional inputs. With ``tables`` the
+    "target_view", "is_init" and "pyramid_features" are optional inputs; ``read_target=False``
+    ignores the target (a zero target token, as BC-RL's eye has: e.g. an object search that
+    trains the eye to find the task's one kind of object unprompted). With ``tables`` the
     trunk reads an env's lattice indices ("view_index", "target_index") and looks the features
     up, so collected batches hold indices, not features. A memoryless trunk (every stream a
     "head" readout) runs any batch shape as independent steps, ``chunk`` steps per call (GAE's
@@ -67,6 +69,7 @@ class FoRTTrunk(TensorDictModuleBase):
         precomputed_features: bool = False,
         tables: FeatureLookup | None = None,
         chunk: int = 4096,
+        read_target: bool = True,
     ):
         super().__init__()
         if not streams or set(streams) - set(STREAM_KEYS):
@@ -74,7 +77,14 @@ class FoRTTrunk(TensorDictModuleBase):
                 f"FoRTTrunk: streams must be a non-empty subset of {tuple(STREAM_KEYS)}"
             )
         self.fort, self.streams = fort, streams
-        self.tables, self.chunk = tables, chunk
+        self.tables, self.chunk, self.read_target = tables, chunk, read_target
+        for name in streams:
+            readout = getattr(fort.config, name).readout
+            if not read_target and readout is not None and readout.inputs == "similarity":
+                raise ValueError(
+                    f"FoRTTrunk: the {name} stream compares tokens with the target "
+                    "(a similarity readout); it cannot run with read_target=False"
+                )
         self.memoryless = fort.memoryless(streams)
         # With precomputed features (an env transform writes "pyramid_features"), the trunk reads
         # those instead of the raw pyramid: callers that select in_keys (GAE) then pass them on.
@@ -104,8 +114,9 @@ class FoRTTrunk(TensorDictModuleBase):
         memoryless streams."""
         if self.memoryless:
             return
-        obs = tensordict if self.tables is None else self._lookup(tensordict)
-        _, self.state = self.fort.step(obs, self.state, self.streams, rows=rows)
+        _, self.state = self.fort.step(
+            self._inputs(tensordict), self.state, self.streams, rows=rows
+        )
 
     def prepare(self, batch: TensorDictBase) -> TensorDictBase:
         """Write the streams' parameter-free readout inputs into a collected ``batch`` and its
@@ -141,16 +152,24 @@ class FoRTTrunk(TensorDictModuleBase):
                 tensordict.get("view_index").reshape(-1), target_index
             )
             obs.set("pyramid_features", feats.reshape(*lead, *feats.shape[1:]))
-        obs.set("target_features", target.reshape(*lead, target.shape[-1]))
+        if self.read_target:
+            obs.set("target_features", target.reshape(*lead, target.shape[-1]))
         return obs
+
+    def _inputs(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """What the streams read: table features looked up, the target left out unless read."""
+        if self.tables is not None:
+            return self._lookup(tensordict)
+        if self.read_target:
+            return tensordict
+        return tensordict.exclude("target_view", "target_features")
 
     def _flat_chunks(self, tensordict: TensorDictBase) -> Iterator[TensorDictBase]:
         """The steps of ``tensordict`` flattened, ``chunk`` at a time (at least one chunk),
         with their table features looked up."""
         flat = tensordict.reshape(-1)
         for start in range(0, max(flat.shape[0], 1), self.chunk):
-            obs = flat[start : start + self.chunk]
-            yield obs if self.tables is None else self._lookup(obs)
+            yield self._inputs(flat[start : start + self.chunk])
 
     def _independent_steps(self, tensordict: TensorDictBase) -> dict:
         """Memoryless streams: every step on its own, in chunks of ``chunk`` steps."""
@@ -166,8 +185,7 @@ class FoRTTrunk(TensorDictModuleBase):
         if self.memoryless:
             out = self._independent_steps(tensordict)
         else:
-            obs = tensordict if self.tables is None else self._lookup(tensordict)
-            out = self._run(obs)
+            out = self._run(self._inputs(tensordict))
         for key, value in out.items():
             tensordict.set(key, value)
         return tensordict
@@ -191,6 +209,7 @@ def make_eye_operator(
     with_hand: bool = False,
     precomputed_features: bool = False,
     tables: FeatureLookup | None = None,
+    read_target: bool = True,
 ) -> ActorValueOperator:
     """The eye as an ActorValueOperator: shared trunk, Categorical actor over the eye actions
     ("logits" -> "action" (...,) int64 and "action_log_prob"), value head ("state_value" (..., 1)).
@@ -199,10 +218,14 @@ def make_eye_operator(
     ``precomputed_features`` reads "pyramid_features" (written by an env transform such as
     ``eyerl.train.features.PyramidFeatures``) instead of running the backbone on "pyramid".
     ``tables`` reads a lattice env's "view_index" and "target_index" instead (the env's
-    ``tables``: ``EyeGym(..., tables=TableBuilder(...))``).
+    ``tables``: ``EyeGym(..., tables=TableBuilder(...))``). ``read_target=False``: the eye is
+    not shown the target (a zero target token, as in BC-RL).
     """
     streams = ("eye", "hand") if with_hand else ("eye",)
-    trunk = FoRTTrunk(fort, streams, precomputed_features=precomputed_features, tables=tables)
+    trunk = FoRTTrunk(
+        fort, streams, precomputed_features=precomputed_features, tables=tables,
+        read_target=read_target,
+    )  # fmt: skip
     logits = TensorDictModule(fort.eye_logits, in_keys=["eye_hidden"], out_keys=["logits"])
     actor = ProbabilisticActor(
         logits,

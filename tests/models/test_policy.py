@@ -107,3 +107,26 @@ def test_eye_and_hand_trunk_shares_one_pass_and_matches_separate_modules(tiny_co
         torch.testing.assert_close(a["hand_chunk"], b["hand_chunk"])
         torch.testing.assert_close(a["logits"], c["logits"])
         assert a["action"].shape == (2,) and a["state_value"].shape == (2, 1)
+
+
+@torch.no_grad()
+def test_an_eye_that_does_not_read_the_target_ignores_it(tiny_config):
+    # read_target=False: a zero target token (BC-RL's eye), whatever target view the obs holds;
+    # the default eye does read it. An eye that compares with the target cannot go without it.
+    from eyerl.models import PRESETS
+
+    from .conftest import random_obs
+
+    torch.manual_seed(0)
+    fort = tiny_config.setup().eval()
+    obs = random_obs(tiny_config, 2, 1)[:, 0]
+    other = obs.clone()
+    other["target_view"] = torch.rand_like(obs["target_view"])
+    blind = make_eye_operator(fort, read_target=False).get_policy_operator()
+    seeing = make_eye_operator(fort).get_policy_operator()
+    zero = blind(obs.exclude("target_view"))["logits"]
+    torch.testing.assert_close(blind(obs.clone())["logits"], zero)
+    torch.testing.assert_close(blind(other.clone())["logits"], zero)
+    assert not torch.allclose(seeing(obs.clone())["logits"], seeing(other.clone())["logits"])
+    with pytest.raises(ValueError, match="read_target"):
+        make_eye_operator(PRESETS["tiny-search"].setup(), read_target=False)

@@ -220,3 +220,26 @@ def test_torchrun_two_nodes_avp_object_search(tmp_path):
     torchrun_two_nodes("avp_pretrain.py", *args)
     assert json.loads((out / "config.json").read_text())["task"] == "object_search"
     assert [p.name for p in (out / "checkpoints").iterdir()]
+
+
+def test_an_eye_trained_without_the_target_is_evaluated_without_it(tmp_path):
+    # --no-read-target trains an eye with a zero target token (bcrl_train --init's AVP stage);
+    # evaluate.py builds that run's eye the same way. A similarity eye cannot go without it.
+    ss = load("scene_search")
+    smoke = dataclasses.replace(
+        ss.PRESETS["smoke-search"], model="tiny", read_target=False, iterations=1, video=False,
+        curve_every=0, ppo=dataclasses.replace(ss.PRESETS["smoke-search"].ppo, minibatch_frames=0),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="--no-read-target"):
+        ss.check_config(dataclasses.replace(smoke, model="tiny-search"))
+    run_dir = tmp_path / "blind"
+    ss.main(dataclasses.replace(smoke, out=run_dir))
+    from eyerl.data.scenes import scene_files
+
+    ev = load("evaluate")
+    fort, run = load_fort(run_dir)
+    assert run["read_target"] is False
+    files = scene_files("smoke", 256)
+    _, policy = ev.eval_env(fort, run, files, batch_size=len(files), steps=4, panorama_width=256,
+                            target_fov_deg=(40.0, 40.0))  # fmt: skip
+    assert policy.module[0].read_target is False
