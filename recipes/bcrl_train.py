@@ -80,6 +80,7 @@ from eyerl.train.preflight import (
     with_backbone_weights,
 )
 from eyerl.train.rundir import owns_run_dir, write_run_config
+from eyerl.train.tables import quiet_torchrl
 
 Model = Literal["tiny", "cpu-bcrl", "cpu-bcrl-no-fovea", "cpu-demo", "paper", "release", "no-fovea"]
 Baseline = Literal["fixed_gaze", "random_eye_bc", "exo", "no_fovea", "oracle"]
@@ -246,6 +247,7 @@ def main(cfg: BCRLConfig) -> Path:
     """Train ``cfg``'s run, then its baselines; returns the run's latest checkpoint."""
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
+    quiet_torchrl()  # no "Initialized LazyTensorStorage" line per update under the progress bar
     ctx = init_distributed(cfg.device)
     try:
         path = train(cfg, ctx)
