@@ -10,7 +10,8 @@ Usage:
     python recipes/avp_pretrain.py --preset cpu-demo --out runs/avp
     python recipes/avp_pretrain.py --preset release --out runs/avp --resume
     python recipes/avp_pretrain.py --preset cpu-search --out runs/avp   # lattice tables, ~4 min
-    python recipes/avp_pretrain.py --preset bcrl-init --out runs/avp_bcrl   # then bcrl_train --init
+    python recipes/avp_pretrain.py --preset bcrl-init --out runs/avp_blind   # not shown the object
+    python recipes/bcrl_train.py --preset cpu-demo --init runs/avp --out runs/bcrl
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ PRESETS["release"] = dataclasses.replace(PRESETS["release"], reward="angle", epi
 # (an object lives in its own pasted texture), the paper's reward alone; each episode starts
 # looking away from the object, as the protocol does. The guide loss teaches the move toward the
 # object where it is in sight and a sweep (one fixed turn, learnable without memory) where it is
-# not; 16 placements per scene, shared by every training seed (docs/search.md, held-out success
-# on mosaics: 0.47 starting away with 4 placements; with the sweep 0.33 at 4 placements, 0.61 at
-# 12, 0.67 +- 0.04 at 16 over 3 training seeds).
+# not; 16 placements per scene, shared by every training seed. The eye is BC-RL's (the cpu-bcrl
+# model: a flat readout of every token and its image position, with the target's token), so
+# `bcrl_train.py --init RUN` starts from it as the paper's BC-RL starts from its AVP eye
+# (docs/search.md, held-out success on mosaics over 3 training seeds: 0.67 +- 0.04 with the
+# cpu-search model's similarity eye, 0.93 +- 0.02 with this one).
 for _name in ("cpu-search", "smoke-search"):
     search = _name == "cpu-search"
     PRESETS[_name] = dataclasses.replace(
@@ -44,14 +47,12 @@ for _name in ("cpu-search", "smoke-search"):
         iterations=80 if search else PRESETS[_name].iterations,
         start_away_deg=(70.0, 150.0), guide_visible_deg=50.0, guide_sweep=True,
         pasted_per_panorama=16 if search else 4, paste_seed=0,
+        model="cpu-bcrl" if search else PRESETS[_name].model,
     )  # fmt: skip
 
-# BC-RL's eye, pretrained: the cpu-bcrl model (bcrl_train's cpu-demo) searches for the disc the
-# synthetic demos' arm reaches, pasted into the training scenes, without being shown it (a zero
-# target token, as in BC-RL), so `bcrl_train.py --init RUN` starts from an eye that finds it.
-PRESETS["bcrl-init"] = dataclasses.replace(
-    PRESETS["cpu-search"], model="cpu-bcrl", read_target=False
-)
+# The same eye not shown the object (a zero target token, as in BC-RL): it learns to find the
+# one kind of object it is trained on, the disc the synthetic demos' arm reaches.
+PRESETS["bcrl-init"] = dataclasses.replace(PRESETS["cpu-search"], read_target=False)
 
 if __name__ == "__main__":
     run_cli(lambda: main(preset_cli(PRESETS, default="cpu-demo")))
