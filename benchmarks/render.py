@@ -86,6 +86,15 @@ def interleaved(methods: dict[str, tuple[Callable[[int], object], int]]) -> dict
     return {name: statistics.median(t) for name, t in times.items()}
 
 
+def warm_map_cache(cache) -> None:
+    """Fill a sampler's per-elevation map cache over the benchmark's gaze range (+-30 deg), as
+    a long rollout would."""
+    for k in range(
+        round(math.radians(-30) / cache.step) - 1, round(math.radians(30) / cache.step) + 2
+    ):
+        cache.get(k)
+
+
 def gazes(rng: np.random.Generator, b: int, lattice: bool) -> tuple[torch.Tensor, torch.Tensor]:
     az = rng.uniform(-math.pi, math.pi, b)
     el = rng.uniform(math.radians(-30), math.radians(30), b)
@@ -122,14 +131,9 @@ def main(cfg: Config) -> None:
     textures = EquirectTextures.from_images(pano)
     prep_s = time.perf_counter() - t0
     sampler = sampler_for(pyr)
-    # Warm the per-elevation map cache over the gaze range once, as a long rollout would.
     cache = sampler.cache(textures)
     t0 = time.perf_counter()
-    grid = range(
-        round(math.radians(-30) / cache.step) - 1, round(math.radians(30) / cache.step) + 2
-    )
-    for k in grid:
-        cache.get(k)
+    warm_map_cache(cache)
     warm_s = time.perf_counter() - t0
     out = torch.empty(b, nl, 3, r, r)
     cpu: dict[str, tuple[Callable[[int], object], int]] = {}  # name -> (fn(i), repeats)

@@ -42,7 +42,7 @@ from eyerl.render import PYRAMID_PRESETS, EquirectTextures, sampler_for
 from eyerl.render.sampler import _axis_taps_opencv, _coords_opencv
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from render import gazes, interleaved  # the render benchmark's helpers
+from render import gazes, interleaved, warm_map_cache  # the render benchmark's helpers
 
 
 @dataclass(frozen=True)
@@ -61,10 +61,7 @@ def main(cfg: Config) -> None:
     textures = EquirectTextures.from_images(pano)
     sampler = sampler_for(pyr)
     cache = sampler.cache(textures)
-    for k in range(
-        round(math.radians(-30) / cache.step) - 1, round(math.radians(30) / cache.step) + 2
-    ):
-        cache.get(k)  # warm, as benchmarks/render.py does
+    warm_map_cache(cache)
     rng = np.random.default_rng(cfg.seed)
     batches = [gazes(rng, b, False) for _ in range(cfg.repeats + 1)]
     out = torch.empty(b, nl, 3, r, r)

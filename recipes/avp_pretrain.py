@@ -38,7 +38,7 @@ PRESETS["release"] = dataclasses.replace(PRESETS["release"], reward="angle", epi
 # model: a flat readout of every token and its image position, with the target's token), so
 # `bcrl_train.py --init RUN` starts from it as the paper's BC-RL starts from its AVP eye
 # (docs/search.md, held-out success on mosaics over 3 training seeds: 0.67 +- 0.04 with the
-# cpu-search model's similarity eye, 0.93 +- 0.02 with this one).
+# cpu-search model's similarity eye, 0.92 +- 0.02 with this one).
 for _name in ("cpu-search", "smoke-search"):
     search = _name == "cpu-search"
     PRESETS[_name] = dataclasses.replace(

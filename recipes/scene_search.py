@@ -231,7 +231,7 @@ def check_config(cfg: SearchConfig) -> None:
     readout = MODELS[cfg.model].eye.readout
     if cfg.ppo.minibatch_frames and (readout is None or readout.mode != "head"):
         raise ValueError(f"--ppo.minibatch-frames: the {cfg.model!r} eye has a memory; use 0")
-    if not cfg.read_target and readout is not None and readout.inputs == "similarity":
+    if not cfg.read_target and readout is not None and readout.needs_target:
         raise ValueError(
             f"--no-read-target: the {cfg.model!r} eye compares the view with the target; "
             "pick a model whose eye does not (e.g. --model cpu-bcrl)"

@@ -80,7 +80,7 @@ class FoRTTrunk(TensorDictModuleBase):
         self.tables, self.chunk, self.read_target = tables, chunk, read_target
         for name in streams:
             readout = getattr(fort.config, name).readout
-            if not read_target and readout is not None and readout.inputs == "similarity":
+            if not read_target and readout is not None and readout.needs_target:
                 raise ValueError(
                     f"FoRTTrunk: the {name} stream compares tokens with the target "
                     "(a similarity readout); it cannot run with read_target=False"

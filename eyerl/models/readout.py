@@ -97,6 +97,12 @@ class FlatReadoutConfig:
     base_tokens: tuple[str, ...] = ("gaze", "proprio", "target")
     windows: tuple[int, ...] = ()
 
+    @property
+    def needs_target(self) -> bool:
+        """Whether the readout compares the step's tokens with the target (a "similarity"
+        readout), so that its stream cannot run without being shown one."""
+        return self.inputs == "similarity"
+
     def __post_init__(self) -> None:
         if self.mode not in ("head", "token"):
             raise ValueError(
