@@ -11,6 +11,7 @@ from torchrl.envs import InitTracker, TransformedEnv
 
 from eyerl.data.demos import DemoDataset
 from eyerl.data.frames import FrameSource
+from eyerl.data.lattice import TableBuilder
 
 from .demo_mode import DemoModeConfig
 from .eyegym import EyeGym
@@ -24,6 +25,7 @@ def make_demo_env(
     seed: int = 0,
     *,
     frames: FrameSource | None = None,
+    tables: TableBuilder | None = None,
     **overrides: Any,
 ) -> TransformedEnv:
     """A batched EyeGym playing ``dataset`` (paper: 130-step episodes, the first 30 paused,
@@ -36,6 +38,8 @@ def make_demo_env(
         device: where observations and rendering live.
         seed: the env's seed.
         frames: a prepared frame source to share (else made per ``frames_kind``).
+        tables: lattice feature tables of the distinct frames instead of per-step rendering
+            (see :class:`EyeGym`; needs ``frames`` with a fixed set of textures).
         **overrides: fields of EyeGymConfig, EyeDynamics or DemoModeConfig (``frames`` of the
             latter is spelled ``frames_kind`` here), e.g. ``speedup=1.0, frames_kind="stream"``.
     """
@@ -46,5 +50,13 @@ def make_demo_env(
     overrides.setdefault("paused_steps", 30)
     config = split_overrides({"mode": "demos", **overrides})
     config = dataclasses.replace(config, demos=dataclasses.replace(config.demos, **demo_kw))
-    env = EyeGym(dataset, config, batch_size=batch_size, device=device, seed=seed, frames=frames)
+    env = EyeGym(
+        dataset,
+        config,
+        batch_size=batch_size,
+        device=device,
+        seed=seed,
+        frames=frames,
+        tables=tables,
+    )
     return TransformedEnv(env, InitTracker())

@@ -25,12 +25,14 @@ TensorDict keys (B = batch, L = levels, R = level side):
   (the evaluation's exact match); :class:`eyerl.rewards.ExactMatchBonus` pays for it.
 - "action" (B,) int64 index into the action set; "reward", "done", "terminated", "truncated" (B, 1).
 
-Lattice mode (``tables=TableBuilder(...)``, search mode on the gaze lattice): the backbone's
-tokens of every lattice view and the pooled features of every target are computed once
+Lattice mode (``tables=TableBuilder(...)``, gazes on the lattice): the backbone's tokens of
+every lattice view and the pooled features of every target are computed once
 (:mod:`eyerl.data.lattice`), and observations carry "view_index" (B,) and "target_index" (B,)
 int64 rows of ``env.tables`` instead of "pyramid" and "target_view": no render per step. Policies
 read them through ``make_eye_operator(fort, tables=env.tables)``. Scene-search targets then lie
-on the lattice's target grid with its FOV.
+on the lattice's target grid with its FOV. In demo mode the tables hold one entry per distinct
+video frame x lattice gaze x level (the frames must come from a fixed set of textures, e.g.
+:class:`eyerl.data.DistinctFrames`); demos have no target view, so there is no "target_index".
 """
 
 from __future__ import annotations
@@ -263,9 +265,9 @@ class EyeGym(EnvBase):
         seed: seeds the env's generator (``set_seed`` re-seeds).
         frames: demo mode only: a prepared frame source (e.g. one cache shared by envs);
             otherwise one is made per ``config.demos.frames``.
-        tables: search mode on the lattice only: builds (or loads from its cache) the feature
-            tables of the env's panoramas, which then replace per-step rendering (see the
-            module docstring); ``env.tables`` holds them.
+        tables: gazes on the lattice only: builds (or loads from its cache) the feature tables
+            of the env's panoramas (demo mode: of its distinct frames), which then replace
+            per-step rendering (see the module docstring); ``env.tables`` holds them.
     """
 
     def __init__(
@@ -292,8 +294,6 @@ class EyeGym(EnvBase):
         self._texture_panorama: list[int] = []  # texture -> source panorama
         self.tables: FeatureTables | None = None
         self._target_offset: Tensor | None = None  # lattice object search: texture -> first row
-        if cfg.mode == "demos" and tables is not None:
-            raise ValueError("EyeGym: feature tables serve search mode (static panoramas) only")
         if cfg.mode == "demos":
             if not isinstance(panoramas, (str, Path, DemoDataset)):
                 raise TypeError("EyeGym: demo mode takes one dataset (a folder or a DemoDataset)")
@@ -302,6 +302,8 @@ class EyeGym(EnvBase):
                 paused_steps=cfg.paused_steps, batch_size=batch_size, device=self.device,
                 frames=frames,
             )  # fmt: skip
+            if tables is not None:
+                self._build_demo_tables(tables)
         else:
             if isinstance(panoramas, DemoDataset):
                 raise TypeError("EyeGym: search mode takes panoramas, not a DemoDataset")
@@ -322,7 +324,8 @@ class EyeGym(EnvBase):
             self._texture_panorama = list(range(len(images)))
         self.textures = EquirectTextures.from_images(images, device=self.device)
 
-    def _build_tables(self, builder: TableBuilder) -> None:
+    def _lattice_problems(self, builder: TableBuilder) -> list[str]:
+        """Why ``builder``'s lattice cannot serve this env's gazes (empty: it can)."""
         cfg, lat = self.config, builder.lattice
         dyn = cfg.dynamics
         problems = []
@@ -340,12 +343,22 @@ class EyeGym(EnvBase):
             )
         if dyn.azimuth_limit_deg < 180:
             problems.append("azimuth_limit_deg must be 180 (the lattice wraps)")
-        if cfg.task == "scene_search" and tuple(cfg.target_fov_deg) != (lat.target_fov_deg,) * 2:
+        searching = cfg.mode != "demos"
+        if (
+            searching
+            and cfg.task == "scene_search"
+            and tuple(cfg.target_fov_deg) != (lat.target_fov_deg,) * 2
+        ):
             problems.append(
                 f"target_fov_deg must be ({lat.target_fov_deg}, {lat.target_fov_deg}), the lattice's"
             )
         if builder.pyramid != cfg.pyramid:
             problems.append("the table builder's pyramid differs from the env's")
+        return problems
+
+    def _build_tables(self, builder: TableBuilder) -> None:
+        cfg, lat = self.config, builder.lattice
+        problems = self._lattice_problems(builder)
         if problems:
             raise ValueError("EyeGym: lattice tables need " + "; ".join(problems))
         specs = (
@@ -358,6 +371,23 @@ class EyeGym(EnvBase):
         if cfg.task == "object_search":
             counts = torch.tensor([len(o) for o in self._objects])
             self._target_offset = torch.cumsum(counts, 0) - counts
+
+    def _build_demo_tables(self, builder: TableBuilder) -> None:
+        """Demo mode: one table per distinct frame of the demos' fixed set of textures."""
+        assert self.demos is not None
+        problems = self._lattice_problems(builder)
+        textures = getattr(self.demos.frames, "distinct_textures", None)
+        if textures is None:
+            problems.append(
+                'frames from a fixed set of textures (playback frames "distinct"), not '
+                f"{type(self.demos.frames).__name__}"
+            )
+        if problems or textures is None:
+            raise ValueError("EyeGym: lattice tables need " + "; ".join(problems))
+        no_targets = TargetSpec(torch.zeros(0, 2, dtype=torch.float64), torch.zeros(0))
+        name = self.demos.dataset.root.name
+        names = [f"{name} frame {i}" for i in range(len(textures))]
+        self.tables = builder.build(textures, [no_targets] * len(textures), names)
 
     def _target_specs(self, lat) -> list[TargetSpec]:
         """Object search: each texture's objects as target views (their own FOV)."""
@@ -443,7 +473,8 @@ class EyeGym(EnvBase):
             del obs["pyramid"], obs["target_view"]
             n_views, n_targets = self.tables.views.shape[0], self.tables.targets.shape[0]
             obs["view_index"] = Categorical(n_views, shape=b, dtype=torch.int64, device=dev)
-            obs["target_index"] = Categorical(n_targets, shape=b, dtype=torch.int64, device=dev)
+            if self.demos is None:  # demos have no target view
+                obs["target_index"] = Categorical(n_targets, shape=b, dtype=torch.int64, device=dev)
         if self.demos is not None:
             k = self.demos.K
             obs["demo_joints"] = Unbounded(shape=(*b, 7), dtype=torch.float32, device=dev)
@@ -479,15 +510,20 @@ class EyeGym(EnvBase):
 
     def _observe(self, done: Tensor) -> TensorDict:
         s, dev = self._state, self.device
-        if self.tables is not None:
-            index = self.tables.lattice.gaze_index(s["texture"], s["azimuth"], s["elevation"])
-            views = {"view_index": index.to(dev), "target_index": s["target_index"].to(dev)}
+        if self.demos is not None:
+            frame = self.demos.frame_at(s["step"])
+            textures, index = self.demos.textures(frame)
         else:
-            if self.demos is not None:
-                frame = self.demos.frame_at(s["step"])
-                textures, index = self.demos.textures(frame)
-            else:
-                textures, index = self.textures, s["texture"]
+            textures, index = self.textures, s["texture"]
+        if self.tables is not None:
+            views = {
+                "view_index": self.tables.lattice.gaze_index(
+                    index, s["azimuth"], s["elevation"]
+                ).to(dev)
+            }
+            if self.demos is None:
+                views["target_index"] = s["target_index"].to(dev)
+        else:
             views = {
                 "pyramid": self.sampler(textures, s["azimuth"], s["elevation"], index),
                 "target_view": s["target_view"],  # never written in place: see _set_target_views

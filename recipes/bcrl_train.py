@@ -48,7 +48,6 @@ from eyerl.envs import ACTION_SETS
 from eyerl.errors import run_cli
 from eyerl.eval.video import write_bcrl_rollout
 from eyerl.models import PRESETS as MODELS
-from eyerl.models import make_eye_operator, make_hand_module
 from eyerl.models.fort import FoRT
 from eyerl.train import GeneratorState, PPOConfig, PPOLearner, make_checkpoint
 from eyerl.train.bcrl import (
@@ -56,6 +55,8 @@ from eyerl.train.bcrl import (
     EyeKind,
     HandLearner,
     PlaybackConfig,
+    bcrl_eye,
+    bcrl_hand,
     fixed_gaze_eye,
     make_bcrl_env,
     target_visibility,
@@ -113,12 +114,13 @@ class BCRLConfig:
     init: Path | None = None
     """An AVP run directory or checkpoint to start from (same model preset)."""
     playback: PlaybackConfig = PlaybackConfig(
-        speedup=1.0, frames="distinct", parameterization="absolute"
+        speedup=1.0, frames="distinct", parameterization="absolute", features="lattice"
     )
     """Demo playback (cpu-demo: 15 fps demos at 1x, a 15 Hz env as the paper's 30 fps at 2x;
     absolute chunks: the hover pose depends on where the target is at every step, so with the
     hand's proprio dropout every step with the target in view teaches the hand to read it, not
-    only the few steps after a jump, as with relative chunks, which are zero while it hovers)."""
+    only the few steps after a jump, as with relative chunks, which are zero while it hovers;
+    features from lattice tables of the demos' distinct frames: no render per step)."""
     batch_size: int = 16
     """Environments per process."""
     iterations: int = 120
@@ -131,17 +133,21 @@ class BCRLConfig:
     action_set: Literal["paper", "release"] = "paper"
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(
-            entropy_coeff=0.01, lr=5e-4, epochs=10, minibatch_episodes=2, gamma=0.9
+            entropy_coeff=0.01, lr=5e-4, epochs=4, minibatch_frames=1040, gamma=0.9
         )
     )
-    """cpu-demo: the paper's entropy and lr; 10 epochs of 2-episode minibatches (the flat eye is
-    cheap to update); gamma 0.9, as looking at the target pays within about a second (the
-    hand's next chunks), and a shorter horizon cuts the variance the demo's phase adds."""
-    bc: BCConfig = BCConfig(epochs=2, minibatch_episodes=2, replay_batches=8)
-    """cpu-demo: the hand also trains on the last 8 batches: while the eye still wanders, the
-    few steps with the target in view are too few for the hand to learn to read it from one
-    batch, and a hand that never sees the target does worse when it appears, which teaches
-    the eye to look away."""
+    """cpu-demo: the paper's entropy and lr; 4 epochs of flat 1040-step minibatches (the eye is
+    memoryless; few large minibatches cost far less per step than many small ones, and frames
+    are cheap on the lattice, so fresh data replaces repeated passes: before the fast path, 10
+    epochs of 2-episode minibatches); gamma 0.9, as looking at the target pays within about a
+    second (the hand's next chunks), and a shorter horizon cuts the variance the demo's phase
+    adds."""
+    bc: BCConfig = BCConfig(epochs=2, minibatch_frames=2080, replay_batches=2)
+    """cpu-demo: flat minibatches of one batch's size (the hand is memoryless too), and the hand
+    also trains on the last 2 batches: while the eye still wanders, the few steps with the
+    target in view are too few for the hand to learn to read it from one batch, and a hand
+    that never sees the target does worse when it appears, which teaches the eye to look away
+    (before the fast path: the last 8 batches, when frames cost 6x more)."""
     baselines: tuple[Baseline, ...] = ()
     """Baselines trained after the policy, each into RUN_DIR/<name>."""
     checkpoint_every: int = 5
@@ -171,7 +177,9 @@ PRESETS: dict[str, BCRLConfig] = {
     "smoke": dataclasses.replace(
         _BASE, model="tiny", batch_size=2, iterations=2, checkpoint_every=1, eval_sets=False,
         synth=SynthConfig(episodes=2, seconds=3.0, fps=15.0, width=256, chunk_length=6, crf=0),
-        playback=PlaybackConfig(episode_steps=8, paused_steps=2, speedup=1.0, frames="distinct"),
+        playback=PlaybackConfig(episode_steps=8, paused_steps=2, speedup=1.0, frames="distinct",
+            features="lattice",
+        ),
         ppo=PPOConfig(entropy_coeff=0.01, lr=5e-4, epochs=1, minibatch_episodes=1),
         bc=BCConfig(epochs=1, minibatch_episodes=1), baselines=("fixed_gaze",),
     ),
@@ -279,10 +287,10 @@ def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
     broadcast_parameters(fort, ctx)
     torch.manual_seed(ctx.seed(cfg.seed))  # each rank samples its own actions and episodes
     env = make_bcrl_env(
-        open_demos(data), fort, make_hand_module(fort), cfg.playback, batch_size=cfg.batch_size,
+        open_demos(data), fort, cfg.playback, batch_size=cfg.batch_size,
         action_set=cfg.action_set, seed=ctx.seed(cfg.seed), device=cfg.device,
     )  # fmt: skip
-    eye = make_eye_operator(fort, precomputed_features=True)
+    eye = bcrl_eye(fort, env)
     actor = eye.get_policy_operator()
     eye_learner, policy = None, actor
     if cfg.eye == "policy":  # one trunk pass per minibatch feeds the actor and critic heads
@@ -294,7 +302,7 @@ def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
     else:
         policy = fixed_gaze_eye(cfg.eye, ACTION_SETS[cfg.action_set])
     hand_learner = HandLearner(
-        make_hand_module(fort), fort.hand_parameters() + fort.shared_parameters(), cfg.bc,
+        bcrl_hand(fort, env), fort.hand_parameters() + fort.shared_parameters(), cfg.bc,
         cfg.iterations, reduce_gradients=ctx.reduce_gradients,
     )  # fmt: skip
     frames = cfg.batch_size * cfg.playback.episode_steps  # whole, aligned episodes per batch
@@ -365,7 +373,7 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
     bar.close()
     if cfg.video and ctx.is_main:  # before shutdown, which closes the env
         write_bcrl_rollout(
-            parts.env, parts.policy, make_hand_module(fort), cfg.out / "rollout.mp4",
+            parts.env, parts.policy, bcrl_hand(fort, parts.env), cfg.out / "rollout.mp4",
             steps=cfg.playback.episode_steps,
         )  # fmt: skip
     collector.shutdown()

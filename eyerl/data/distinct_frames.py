@@ -64,6 +64,12 @@ class DistinctFrames(FrameSource):
         )
         self.distinct = len(atlases)
 
+    @property
+    def distinct_textures(self) -> EquirectTextures:
+        """The atlases of every distinct frame (what :meth:`textures` always returns): a fixed
+        set, so lattice feature tables can be built over it (demo-mode ``EyeGym(tables=...)``)."""
+        return self._textures
+
     def textures(
         self, episode: Int[Tensor, " B"], frame: Int[Tensor, " B"]
     ) -> tuple[EquirectTextures, Int[Tensor, " B"]]:

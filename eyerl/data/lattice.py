@@ -166,20 +166,16 @@ class GazeLattice:
 @dataclass
 class FeatureTables:
     """Backbone tokens of every lattice view and pooled features of every target; see the
-    module docstring for shapes. ``lookup`` is what a policy calls on an env's indices."""
+    module docstring for shapes. A policy calls ``lookup_views`` and ``lookup_targets`` on an
+    env's indices."""
 
     lattice: GazeLattice
     views: Tensor
     targets: Tensor
 
-    def lookup(
-        self, view_index: Int[Tensor, " n"], target_index: Int[Tensor, " n"]
-    ) -> tuple[Float[Tensor, "n L G2 C"], Float[Tensor, "n C"]]:
-        """float32 features of the views and targets at these rows (on the tables' device)."""
-        return (
-            self.views[view_index.to(self.views.device)].float(),
-            self.targets[target_index.to(self.targets.device)].float(),
-        )
+    def lookup_views(self, view_index: Int[Tensor, " n"]) -> Float[Tensor, "n L G2 C"]:
+        """float32 features of the views at these rows."""
+        return self.views[view_index.to(self.views.device)].float()
 
     def lookup_targets(self, target_index: Int[Tensor, " n"]) -> Float[Tensor, "n C"]:
         """float32 pooled features of the targets at these rows."""

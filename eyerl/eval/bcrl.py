@@ -45,11 +45,12 @@ from eyerl.data import DemoDataset
 from eyerl.envs import ACTION_SETS
 from eyerl.eval.report import markdown_table, save_figure, write_results
 from eyerl.eval.video import write_bcrl_rollout
-from eyerl.models import make_eye_operator, make_hand_module
 from eyerl.models.fort import FoRT
 from eyerl.rewards.hand import masked_path_distance
 from eyerl.train.bcrl import (
     PlaybackConfig,
+    bcrl_eye,
+    bcrl_hand,
     fixed_gaze_eye,
     hand_reward_of,
     make_bcrl_env,
@@ -123,16 +124,16 @@ def rollout(
     module of its own (``gaze_angles`` -> ``action``). ``hand`` scores the steps (default:
     ``fort``'s hand); the env's reward hand is always ``fort``'s."""
     torch.manual_seed(cfg.seed)
-    hand = make_hand_module(fort) if hand is None else hand
     env = make_bcrl_env(
-        cfg.data, fort, make_hand_module(fort), playback, batch_size=cfg.batch_size,
-        action_set=run["action_set"], seed=cfg.seed,
+        cfg.data, fort, playback, batch_size=cfg.batch_size, action_set=run["action_set"],
+        seed=cfg.seed,
     )  # fmt: skip
+    hand = bcrl_hand(fort, env) if hand is None else hand
     policy: Any
     if isinstance(eye, TensorDictModuleBase):
         policy = eye
     elif eye == "policy":
-        policy = make_eye_operator(fort, precomputed_features=True).get_policy_operator()
+        policy = bcrl_eye(fort, env).get_policy_operator()
     elif eye == "random":
         policy = RandomPolicy(env.action_spec)
     else:
@@ -259,12 +260,11 @@ def write_policy_video(
     assert cfg.video is not None
     torch.manual_seed(cfg.seed)
     env = make_bcrl_env(
-        cfg.data, fort, make_hand_module(fort), playback, batch_size=1,
-        action_set=run["action_set"], seed=cfg.seed,
-    )  # fmt: skip
-    eye = make_eye_operator(fort, precomputed_features=True).get_policy_operator()
+        cfg.data, fort, playback, batch_size=1, action_set=run["action_set"], seed=cfg.seed
+    )
+    eye = bcrl_eye(fort, env).get_policy_operator()
     try:
-        return write_bcrl_rollout(env, eye, make_hand_module(fort), cfg.video)
+        return write_bcrl_rollout(env, eye, bcrl_hand(fort, env), cfg.video)
     finally:
         env.close()
 

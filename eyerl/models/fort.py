@@ -325,7 +325,12 @@ class FoRT(nn.Module):
             feats = obs.get("pyramid_features")
             feats = feats.reshape(n, *feats.shape[-3:])
         else:
-            pyramid = obs.get("pyramid")
+            pyramid = obs.get("pyramid", None)
+            if pyramid is None:
+                raise ValueError(
+                    "FoRT: the observation has neither 'pyramid' nor 'pyramid_features' (a "
+                    "lattice env's 'view_index' is read by a trunk built with the env's tables)"
+                )
             p = self.config.pyramid
             expected = (p.levels, 3, p.resolution, p.resolution)
             if tuple(pyramid.shape[-4:]) != expected:

@@ -36,12 +36,12 @@ STREAM_KEYS = {"eye": "eye_hidden", "hand": "hand_chunk"}
 class FeatureLookup(Protocol):
     """Feature tables an env on the gaze lattice indexes (``eyerl.data.lattice.FeatureTables``)."""
 
-    def lookup(self, view_index: Tensor, target_index: Tensor) -> tuple[Tensor, Tensor]:
-        """(n,) rows -> view tokens (n, L, G2, C) and pooled target features (n, C), float32."""
-        ...
-
     def lookup_targets(self, target_index: Tensor) -> Tensor:
         """(n,) rows -> pooled target features (n, C), float32."""
+        ...
+
+    def lookup_views(self, view_index: Tensor) -> Tensor:
+        """(n,) rows -> view tokens (n, L, G2, C), float32."""
         ...
 
 
@@ -89,8 +89,8 @@ class FoRTTrunk(TensorDictModuleBase):
         # With precomputed features (an env transform writes "pyramid_features"), the trunk reads
         # those instead of the raw pyramid: callers that select in_keys (GAE) then pass them on.
         keys = list(OBSERVATION_KEYS)
-        if tables is not None:
-            self.in_keys = list(TABLE_KEYS)
+        if tables is not None:  # an eye that does not read the target needs no target row
+            self.in_keys = [k for k in TABLE_KEYS if read_target or k != "target_index"]
         else:
             self.in_keys = ["pyramid_features", *keys[1:]] if precomputed_features else keys
         # Memoryless streams with parameter-free readout inputs (the "similarity" eye) take
@@ -137,22 +137,19 @@ class FoRTTrunk(TensorDictModuleBase):
 
     def _lookup(self, tensordict: TensorDictBase) -> TensorDictBase:
         """A shallow copy with "pyramid_features" and "target_features" from the tables (the
-        caller's tensordict, e.g. a collected batch, never stores them); only the targets'
-        where the readout inputs are precomputed."""
+        caller's tensordict, e.g. a collected batch, never stores them): the views' unless the
+        readout inputs are precomputed, the targets' only where the target is read."""
         assert self.tables is not None
         obs = tensordict.copy()
         lead = tensordict.batch_size
-        target_index = tensordict.get("target_index").reshape(-1)
-        if self.precomputable and all(
-            readout_inputs_key(s) in tensordict.keys() for s in self.streams
+        if not (
+            self.precomputable
+            and all(readout_inputs_key(s) in tensordict.keys() for s in self.streams)
         ):
-            target = self.tables.lookup_targets(target_index)
-        else:
-            feats, target = self.tables.lookup(
-                tensordict.get("view_index").reshape(-1), target_index
-            )
+            feats = self.tables.lookup_views(tensordict.get("view_index").reshape(-1))
             obs.set("pyramid_features", feats.reshape(*lead, *feats.shape[1:]))
         if self.read_target:
+            target = self.tables.lookup_targets(tensordict.get("target_index").reshape(-1))
             obs.set("target_features", target.reshape(*lead, target.shape[-1]))
         return obs
 
@@ -238,6 +235,7 @@ def make_eye_operator(
     return ActorValueOperator(trunk, actor, value)
 
 
-def make_hand_module(fort: FoRT) -> FoRTTrunk:
-    """The hand: observations -> "hand_chunk" (..., K, J), normalised joints in [-1, 1]."""
-    return FoRTTrunk(fort, ("hand",))
+def make_hand_module(fort: FoRT, *, tables: FeatureLookup | None = None) -> FoRTTrunk:
+    """The hand: observations -> "hand_chunk" (..., K, J), normalised joints in [-1, 1].
+    ``tables`` reads a lattice env's "view_index" (the hand reads no target)."""
+    return FoRTTrunk(fort, ("hand",), tables=tables, read_target=tables is None)

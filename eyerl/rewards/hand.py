@@ -37,18 +37,23 @@ HandFn = Callable[[TensorDictBase], TensorDictBase]
 
 
 @contextlib.contextmanager
-def eval_mode(*modules: object) -> Iterator[None]:
-    """Every ``nn.Module`` among ``modules`` (and its children) in eval mode for the block, each
-    restored to its own mode after; anything else is left alone."""
-    mods = [m for x in modules if isinstance(x, nn.Module) for m in x.modules()]
-    modes = [m.training for m in mods]
+def eval_mode(*modules: object, recurse: bool = True) -> Iterator[None]:
+    """Every ``nn.Module`` among ``modules`` (and its children, unless ``recurse=False``: the
+    caller passes them all, e.g. a list it keeps) in eval mode for the block, each restored to
+    its own mode after; anything else is left alone."""
+    every = (
+        [m for x in modules if isinstance(x, nn.Module) for m in x.modules()]
+        if recurse
+        else [m for m in modules if isinstance(m, nn.Module)]
+    )
+    mods = [m for m in every if m.training]  # only these change, and are put back
     for m in mods:
         m.training = False
     try:
         yield
     finally:
-        for m, mode in zip(mods, modes, strict=True):
-            m.training = mode
+        for m in mods:
+            m.training = True
 
 
 def masked_path_distance(
@@ -133,6 +138,8 @@ class HandReward(Transform):
                 f"HandReward: distance must be 'frechet' or 'chamfer', got {distance!r}"
             )
         self._hand = [hand]  # a list: the trainer owns the hand; keep it out of the env's modules
+        # Its modules, listed once: eval mode is set around the hand at every env step.
+        self._hand_modules = list(hand.modules()) if isinstance(hand, nn.Module) else []
         self.paths = ChunkPaths(codec, arm)
         self.distance: PathDistance = distance
 
@@ -142,7 +149,7 @@ class HandReward(Transform):
 
     def predict(self, obs: TensorDictBase) -> Tensor:
         """The hand's chunk (B, K, 7) for one step's observations, no grad, eval mode."""
-        with torch.no_grad(), eval_mode(self.hand):
+        with torch.no_grad(), eval_mode(*self._hand_modules, recurse=False):
             return self.hand(obs.copy())["hand_chunk"]
 
     def distances(self, obs: TensorDictBase, chunk: Tensor) -> Tensor:
@@ -170,7 +177,7 @@ class HandReward(Transform):
             else torch.ones(b, dtype=torch.bool, device=obs.device)
         )
         obs.set("is_init", rows.reshape(*b, 1))
-        with torch.no_grad(), eval_mode(self.hand):
+        with torch.no_grad(), eval_mode(*self._hand_modules, recurse=False):
             observe(obs, rows)
         return tensordict_reset
 

@@ -6,8 +6,12 @@ with PPO on the hand reward (:class:`eyerl.train.PPOLearner`) and the hand with 
 between its chunks and the demonstrated ones on the same rollouts (:class:`HandLearner`).
 
 The env (:func:`make_bcrl_env`): EyeGym in demo mode, "target_view" removed (BC-RL has no target
-image: the policy's target token is zeros), backbone features from a content-keyed cache
-(:class:`eyerl.train.features.PyramidFeatures`), the hand reward, and the episode return.
+image: the policy's target token is zeros), the hand reward, and the episode return. Backbone
+features come from lattice tables of the distinct frames (``PlaybackConfig(features="lattice")``:
+observations carry "view_index", no render per step, :mod:`eyerl.data.lattice`) or from a
+content-keyed cache of rendered crops (``"cache"``: :class:`eyerl.train.features.PyramidFeatures`).
+Build the eye and the hand for an env with :func:`bcrl_eye` and :func:`bcrl_hand`: they read
+whichever the env provides.
 """
 
 from __future__ import annotations
@@ -23,19 +27,23 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 from torchrl.envs import ExcludeTransform, RewardSum, TransformedEnv
+from torchrl.modules import ActorValueOperator
 
 from eyerl.data.demos import DemoDataset
 from eyerl.data.distinct_frames import DistinctFrames
+from eyerl.data.lattice import GazeLattice, TableBuilder, backbone_key
 from eyerl.data.stats import Parameterization
 from eyerl.envs import ACTION_SETS, EyeActionSet, make_demo_env
 from eyerl.models.fort import FoRT
+from eyerl.models.policy import FoRTTrunk, make_eye_operator, make_hand_module
 from eyerl.render import FovealPyramid, direction_to_angles, in_view, wrap_angle
 from eyerl.rewards.hand import HandFn, HandReward, PathDistance
 from eyerl.train.features import PyramidFeatures
-from eyerl.train.ppo import episode_minibatches, gradient_step
+from eyerl.train.ppo import episode_minibatches, frame_minibatches, gradient_step
 
 EyeKind = Literal["policy", "fixed_gaze", "random", "exo", "oracle"]
 Frames = Literal["memory", "cache", "stream", "distinct"]
+Features = Literal["cache", "lattice"]
 
 #: Where the scripted eyes hold their gaze, (azimuth, elevation) in degrees: neutral for
 #: fixed gaze, the workspace in front of the robot (the table, 40 degrees down: on the 10-degree
@@ -55,6 +63,10 @@ class PlaybackConfig:
             one atlas per distinct frame: for videos whose frames repeat, e.g. synthetic demos
             on a still panorama, :class:`eyerl.data.distinct_frames.DistinctFrames`).
         lattice: start gazes on the action lattice, so views repeat and cached features hit.
+        features: where the backbone's features come from: "lattice" (tables of every distinct
+            frame x lattice gaze x level, built once and cached on disk; needs ``frames``
+            "distinct" and ``lattice``) or "cache" (render every step, features cached by crop
+            content).
         distance: the hand reward's path distance, "frechet" (paper) or "chamfer" (released).
         parameterization: the hand's chunks, "absolute" or "relative" joints (None: the
             dataset's).
@@ -66,16 +78,28 @@ class PlaybackConfig:
     frame_width: int | None = None
     frames: Frames = "cache"
     lattice: bool = True
+    features: Features = "cache"
     distance: PathDistance = "frechet"
     parameterization: Parameterization | None = None
+
+    def __post_init__(self) -> None:
+        if self.features not in ("cache", "lattice"):
+            raise ValueError(
+                f"PlaybackConfig: features must be 'cache' or 'lattice', got {self.features!r}"
+            )
+        if self.features == "lattice" and (self.frames != "distinct" or not self.lattice):
+            raise ValueError(
+                'PlaybackConfig: features "lattice" needs frames "distinct" and lattice True, '
+                f"got frames {self.frames!r}, lattice {self.lattice}"
+            )
 
 
 def make_bcrl_env(
     dataset: str | Path | DemoDataset,
     fort: FoRT,
-    hand: HandFn,
     playback: PlaybackConfig,
     *,
+    hand: HandFn | None = None,
     batch_size: int,
     action_set: EyeActionSet | str = "paper",
     seed: int = 0,
@@ -84,7 +108,8 @@ def make_bcrl_env(
     feature_cache: int = 200_000,
 ) -> TransformedEnv:
     """The demo-mode EyeGym of BC-RL for ``fort`` (its pyramid and chunk length), paying the eye
-    with ``hand``'s reward. ``hand`` is run, never owned, by the env."""
+    with ``hand``'s reward (default: ``bcrl_hand(fort, env)``). ``hand`` is run, never owned, by
+    the env."""
     pb = playback
     actions = ACTION_SETS[action_set] if isinstance(action_set, str) else action_set
     frames, kind = None, pb.frames
@@ -92,25 +117,51 @@ def make_bcrl_env(
         dataset = dataset if isinstance(dataset, DemoDataset) else DemoDataset.open(dataset)
         size = (pb.frame_width, pb.frame_width // 2) if pb.frame_width else None
         frames, kind = DistinctFrames(dataset, size, device), "memory"
+    bb = fort.backbone
+    tables = None
+    if pb.features == "lattice":
+        steps = actions.steps_deg
+        tables = TableBuilder(
+            fort.config.pyramid, bb, backbone_key(bb), GazeLattice(step_deg=min(steps))
+        )
     env = make_demo_env(
         dataset, batch_size=batch_size, device=device, seed=seed, pyramid=fort.config.pyramid,
         episode_steps=pb.episode_steps, paused_steps=pb.paused_steps, speedup=pb.speedup,
         chunk_length=fort.config.chunk, frame_width=pb.frame_width, frames_kind=kind,
         action_set=actions, continuous_start=not pb.lattice, frames=frames,
-        parameterization=pb.parameterization,
+        parameterization=pb.parameterization, tables=tables,
     )  # fmt: skip
     demos = env.base_env.demos
     assert demos is not None
-    bb = fort.backbone
-    env.append_transform(ExcludeTransform("target_view"))
-    env.append_transform(
-        PyramidFeatures(
-            bb, bb.grid * bb.grid, bb.channels, max_entries=feature_cache, drop_pixels=drop_pixels
+    if tables is None:
+        env.append_transform(ExcludeTransform("target_view"))
+        env.append_transform(
+            PyramidFeatures(
+                bb,
+                bb.grid * bb.grid,
+                bb.channels,
+                max_entries=feature_cache,
+                drop_pixels=drop_pixels,
+            )
         )
-    )
+    if hand is None:
+        hand = bcrl_hand(fort, env)
     env.append_transform(HandReward(hand, demos.codec, distance=pb.distance))
     env.append_transform(RewardSum())
     return env
+
+
+def bcrl_eye(fort: FoRT, env: TransformedEnv) -> ActorValueOperator:
+    """The eye (actor and critic) that reads ``env``'s features, with a zero target token."""
+    tables = env.base_env.tables
+    return make_eye_operator(
+        fort, precomputed_features=tables is None, tables=tables, read_target=False
+    )
+
+
+def bcrl_hand(fort: FoRT, env: TransformedEnv) -> FoRTTrunk:
+    """The hand ("hand_chunk") that reads ``env``'s features."""
+    return make_hand_module(fort, tables=env.base_env.tables)
 
 
 def hand_reward_of(env: TransformedEnv) -> HandReward:
@@ -142,6 +193,9 @@ class BCConfig:
         lr, final_lr_ratio, betas, weight_decay: AdamW and its cosine schedule.
         epochs: passes over each collected batch.
         minibatch_episodes: whole episodes per minibatch.
+        minibatch_frames: 0 (default): minibatches of whole episodes. N > 0: flat minibatches of
+            N single steps (only for a memoryless hand, e.g. a window-1 "head" readout: its
+            steps are independent, and a few large minibatches cost far less than many small).
         max_grad_norm: gradient-norm clip.
         replay_batches: also train on the last this many collected batches (0, the paper: on
             the current rollouts only). Each update then passes ``epochs`` times over the
@@ -155,6 +209,7 @@ class BCConfig:
     weight_decay: float = 0.0
     epochs: int = 4
     minibatch_episodes: int = 4
+    minibatch_frames: int = 0
     max_grad_norm: float = 1.0
     replay_batches: int = 0
 
@@ -163,8 +218,10 @@ class BCConfig:
             raise ValueError(
                 f"BCConfig: need epochs, minibatch_episodes >= 1, final_lr_ratio in (0, 1]: {self}"
             )
-        if self.replay_batches < 0:
-            raise ValueError(f"BCConfig: replay_batches must be >= 0, got {self.replay_batches}")
+        if self.replay_batches < 0 or self.minibatch_frames < 0:
+            raise ValueError(
+                f"BCConfig: replay_batches and minibatch_frames must be >= 0, got {self}"
+            )
 
 
 #: Bulky image inputs kept in float16 in the hand's replay (and so in checkpoints): half the
@@ -207,9 +264,18 @@ class HandLearner:
         reduce_gradients: Callable[[Sequence[nn.Parameter]], None] | None = None,
     ):
         self.hand, self.config = hand, config
+        if config.minibatch_frames and not getattr(hand, "memoryless", True):
+            raise ValueError(
+                "HandLearner: flat minibatches (BCConfig.minibatch_frames) need a memoryless "
+                'hand (a "head" readout); this one runs attention blocks over its steps'
+            )
         self._params = [p for p in params if p.requires_grad]
         self.optimizer = torch.optim.AdamW(
-            self._params, lr=config.lr, betas=config.betas, weight_decay=config.weight_decay
+            self._params,
+            lr=config.lr,
+            betas=config.betas,
+            weight_decay=config.weight_decay,
+            foreach=True,  # one fused update of every tensor: also on CPU, where it is not the default
         )
         self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
             self.optimizer,
@@ -236,7 +302,10 @@ class HandLearner:
         data = torch.cat([current, *(_expand(r.select(*keys), current) for r in self.replay)])
         if cfg.replay_batches > 0:
             self.replay = [_compact(current), *self.replay][: cfg.replay_batches]
-        buffer = episode_minibatches(data, cfg.minibatch_episodes)
+        if cfg.minibatch_frames:
+            buffer = frame_minibatches(data, cfg.minibatch_frames)
+        else:
+            buffer = episode_minibatches(data, cfg.minibatch_episodes)
         total, norm, steps = 0.0, 0.0, 0
         for _ in range(cfg.epochs):
             for minibatch in buffer:

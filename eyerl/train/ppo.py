@@ -177,7 +177,11 @@ class PPOLearner:
         unique = {id(p): p for m in modules for p in m.parameters() if p.requires_grad}
         params = list(unique.values())
         self.optimizer = torch.optim.AdamW(
-            params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay
+            params,
+            lr=cfg.lr,
+            betas=cfg.betas,
+            weight_decay=cfg.weight_decay,
+            foreach=True,  # one fused update of every tensor: also on CPU, where it is not the default
         )
         self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
             self.optimizer, T_max=max(1, total_iterations), eta_min=cfg.lr * cfg.final_lr_ratio

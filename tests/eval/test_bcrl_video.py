@@ -15,9 +15,8 @@ import torch
 from eyerl.data import assets_dir, write_synth_dataset
 from eyerl.envs import ACTION_SETS, make_search_env
 from eyerl.eval.video import eye_panel, eye_panel_pixels, write_bcrl_rollout
-from eyerl.models import make_hand_module
 from eyerl.render import FovealPyramid, R_world_camera, gaze_direction, render_pyramid
-from eyerl.train.bcrl import fixed_gaze_eye, make_bcrl_env
+from eyerl.train.bcrl import bcrl_hand, fixed_gaze_eye, make_bcrl_env
 from tests.recipes.test_scene_search import load
 
 PYRAMID = FovealPyramid()  # the paper's: the eye camera's full width is the widest level
@@ -104,9 +103,8 @@ def smoke_env(tmp_path_factory):
     )
     fort = bt.build_fort(smoke)  # in training mode, as the recipe has it
     env = make_bcrl_env(
-        data, fort, make_hand_module(fort), smoke.playback, batch_size=smoke.batch_size,
-        action_set=smoke.action_set,
-    )  # fmt: skip
+        data, fort, smoke.playback, batch_size=smoke.batch_size, action_set=smoke.action_set
+    )
     yield env, fort, smoke.playback.episode_steps
     env.close()
 
@@ -125,7 +123,7 @@ def test_video_of_the_eye_on_the_workspace_shows_the_predicted_path(smoke_env, t
     env, fort, steps = smoke_env
     torch.manual_seed(0)
     eye = fixed_gaze_eye("exo", ACTION_SETS["paper"])  # looks down at the arm's workspace
-    path = write_bcrl_rollout(env, eye, make_hand_module(fort), tmp_path / "exo.mp4", height=96)
+    path = write_bcrl_rollout(env, eye, bcrl_hand(fort, env), tmp_path / "exo.mp4", height=96)
     frames = decode(path)
     assert len(frames) == steps + 1  # the reset and every step
     assert frames[0].shape == (96, 288, 3)
@@ -138,7 +136,7 @@ def test_video_of_the_eye_on_the_workspace_shows_the_predicted_path(smoke_env, t
 
 def test_a_failed_rollout_leaves_no_file(smoke_env, tmp_path) -> None:
     env, fort, steps = smoke_env
-    hand = make_hand_module(fort)
+    hand = bcrl_hand(fort, env)
     calls = []
 
     def failing_hand(td):  # type: ignore[no-untyped-def]

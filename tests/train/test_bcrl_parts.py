@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -198,3 +199,28 @@ def test_image_position_embedding_starts_as_a_no_op():
     torch.testing.assert_close(
         plain.sequence(td, ("hand",))["hand_chunk"], with_pos.sequence(td, ("hand",))["hand_chunk"]
     )
+
+
+def test_flat_bc_minibatches_train_a_memoryless_hand_and_refuse_a_windowed_one():
+    import dataclasses
+
+    from eyerl.models import StreamConfig
+    from eyerl.models.readout import FlatReadoutConfig
+
+    torch.manual_seed(0)
+    head = StreamConfig(depth=1, window=1, readout=FlatReadoutConfig(mode="head"))
+    flat = dataclasses.replace(PRESETS["tiny"], hand=head)
+    fort = flat.setup()
+    params = fort.hand_parameters() + fort.shared_parameters()
+    cfg = BCConfig(epochs=5, minibatch_frames=4, lr=3e-3)
+    learner = HandLearner(make_hand_module(fort), params, cfg, 20)
+    td = batch()
+    first = learner.update(td)["bc_loss"]
+    for _ in range(10):
+        last = learner.update(td)
+    assert last["bc_loss"] < 0.7 * first
+    assert make_hand_module(fort).memoryless
+    blocks = make_hand_module(PRESETS["tiny"].setup())  # attention blocks over a step window
+    assert not blocks.memoryless
+    with pytest.raises(ValueError, match="memoryless"):
+        HandLearner(blocks, params, cfg, 20)
