@@ -172,6 +172,11 @@ class EyeGymConfig:
             protocol starts (eyerl.eval.object_search: 70-150), snapped to the lattice unless
             ``dynamics.continuous_start``.
         sprite_radius_deg: angular radius range of pasted objects.
+        paste_elevation_deg: None (default): pasted objects' centres lie within the eye's
+            elevation limits and +-45 deg. (min, max) deg: within this band, e.g. where a
+            task's objects lie (the synthetic demos' disc: on the table, -51 to -40 deg).
+        paste_azimuth_deg: pasted objects' centres lie within +- this azimuth (deg) of
+            straight ahead (180, the default: anywhere; 90: the arm's 180-degree workspace).
         pasted_per_panorama: how many sprite placements are baked per panorama (a pool drawn
             from at each reset; each costs one prepared texture in memory).
         paste_seed: None (the placements follow the env's seed), or the seed of the placements
@@ -195,6 +200,8 @@ class EyeGymConfig:
     target_elevation_limits_deg: tuple[float, float] | None = None
     start_away_deg: tuple[float, float] | None = None
     sprite_radius_deg: tuple[float, float] = (4.0, 8.0)
+    paste_elevation_deg: tuple[float, float] | None = None
+    paste_azimuth_deg: float = 180.0
     pasted_per_panorama: int = 4
     paste_seed: int | None = None
     demos: DemoModeConfig = field(default_factory=DemoModeConfig)
@@ -229,6 +236,17 @@ class EyeGymConfig:
             raise ValueError(
                 f"EyeGymConfig: start_away_deg needs task='object_search' and 0 <= min <= max "
                 f"<= 180, got {self.start_away_deg} with task {self.task!r}"
+            )
+        band = self.paste_elevation_deg
+        lo_e, hi_e = self.dynamics.elevation_limits_deg
+        if band is not None and not lo_e <= band[0] <= band[1] <= hi_e:
+            raise ValueError(
+                f"EyeGymConfig: paste_elevation_deg {band} must be (min, max) within the eye's "
+                f"elevation limits {self.dynamics.elevation_limits_deg}"
+            )
+        if not 0 < self.paste_azimuth_deg <= 180:
+            raise ValueError(
+                f"EyeGymConfig: paste_azimuth_deg must lie in (0, 180], got {self.paste_azimuth_deg}"
             )
         if not 0.0 <= self.target_jumps_from_last <= 1.0:
             raise ValueError(
@@ -419,11 +437,13 @@ class EyeGym(EnvBase):
                     cfg.sprite_radius_deg[0]
                     + u[2] * (cfg.sprite_radius_deg[1] - cfg.sprite_radius_deg[0])
                 )
-                el_max = math.radians(min(hi, 45.0)) - radius
-                el_min = math.radians(max(lo, -45.0)) + radius
-                obj = SceneObject(
-                    "sprite", math.pi * (2 * u[0] - 1), el_min + u[1] * (el_max - el_min), radius
-                )
+                if cfg.paste_elevation_deg is None:  # the whole disc inside the band
+                    el_max = math.radians(min(hi, 45.0)) - radius
+                    el_min = math.radians(max(lo, -45.0)) + radius
+                else:  # the centre inside the band, as the task's objects' centres are
+                    el_min, el_max = (math.radians(x) for x in cfg.paste_elevation_deg)
+                az = math.radians(cfg.paste_azimuth_deg) * (2 * u[0] - 1)
+                obj = SceneObject("sprite", az, el_min + u[1] * (el_max - el_min), radius)
                 out.append(paste_sprite(image, sprite, obj))
                 self._objects.append([obj])
                 self._texture_panorama.append(i)

@@ -54,5 +54,15 @@ for _name in ("cpu-search", "smoke-search"):
 # one kind of object it is trained on, the disc the synthetic demos' arm reaches.
 PRESETS["bcrl-init"] = dataclasses.replace(PRESETS["cpu-search"], read_target=False)
 
+# The blind eye trained where the task's object lies: the synthetic demos' disc sits on the
+# table in front of the arm (elevation -51 to -40 deg, azimuth within +-90 deg), in frames as
+# wide as the demos' (512 px); bcrl-init pastes it anywhere within +-45 deg on 1024-px scenes,
+# and that eye, run in BC-RL's env, had the disc in view on 0.03 of the steps (gaze near the
+# horizon). This is the AVP stage of the cpu-demo BC-RL (`bcrl_train.py --init RUN`).
+PRESETS["bcrl-task"] = dataclasses.replace(
+    PRESETS["bcrl-init"], paste_elevation_deg=(-55.0, -35.0), paste_azimuth_deg=90.0,
+    panorama_width=512,
+)  # fmt: skip
+
 if __name__ == "__main__":
     run_cli(lambda: main(preset_cli(PRESETS, default="cpu-demo")))

@@ -286,10 +286,14 @@ def build(cfg: BCRLConfig, ctx: DistContext, data: Path) -> Parts:
     fort = build_fort(cfg)
     broadcast_parameters(fort, ctx)
     torch.manual_seed(ctx.seed(cfg.seed))  # each rank samples its own actions and episodes
+    if not ctx.is_main:
+        ctx.barrier()  # rank 0 builds the feature tables into the cache; the others load them
     env = make_bcrl_env(
         open_demos(data), fort, cfg.playback, batch_size=cfg.batch_size,
         action_set=cfg.action_set, seed=ctx.seed(cfg.seed), device=cfg.device,
     )  # fmt: skip
+    if ctx.is_main:
+        ctx.barrier()
     eye = bcrl_eye(fort, env)
     actor = eye.get_policy_operator()
     eye_learner, policy = None, actor

@@ -266,6 +266,11 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
     render_run = {**run, "tables": False}
     sets = scene_sets(cfg.panoramas, cfg.scenes, cfg.panorama_width)
     protocol = ObjectSearchProtocol(budget=cfg.budget)
+    band = run.get("paste_elevation_deg")  # objects pasted where the run's were
+    paste = {
+        "paste_elevation_deg": None if band is None else tuple(band),
+        "paste_azimuth_deg": float(run.get("paste_azimuth_deg", 180.0)),
+    }
     tables: dict[str, dict] = {}
     for set_name, files in sets.items():
         results: dict[str, list[dict[str, float]]] = {name: [] for name in METHODS}
@@ -275,7 +280,7 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
                 # The same seed gives both methods the same objects and start gazes.
                 env, policy = eval_env(
                     fort, render_run, files, batch_size=cfg.trials * len(files), steps=cfg.budget,
-                    seed=seed, task="object_search", panorama_width=cfg.panorama_width,
+                    seed=seed, task="object_search", panorama_width=cfg.panorama_width, **paste,
                 )  # fmt: skip
                 torch.manual_seed(seed)
                 gen = torch.Generator().manual_seed(seed)

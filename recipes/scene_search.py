@@ -99,6 +99,11 @@ class SearchConfig:
     pasted_per_panorama: int = 4
     """Object search on panoramas without objects: sprite placements baked per panorama (each
     is one more texture, and on --tables one more feature table, to build and hold)."""
+    paste_elevation_deg: tuple[float, float] | None = None
+    """Object search: the (min, max) elevation band (deg) of pasted objects' centres (None:
+    within +-45); e.g. where a task's objects lie."""
+    paste_azimuth_deg: float = 180.0
+    """Object search: pasted objects lie within +- this azimuth (deg) of straight ahead."""
     paste_seed: int | None = None
     """Seed of the pasted placements alone (None: the run's --seed): runs with other seeds
     then share the placements and their cached tables. Evaluation pastes with seeds 1000 on."""
@@ -269,6 +274,7 @@ def make_env(
         target_fov_deg=cfg.target_fov_deg, match_bonus=cfg.match_bonus, tables=tables,
         elevation_limits_deg=cfg.elevation_limits_deg, start_away_deg=cfg.start_away_deg,
         pasted_per_panorama=cfg.pasted_per_panorama, paste_seed=cfg.paste_seed,
+        paste_elevation_deg=cfg.paste_elevation_deg, paste_azimuth_deg=cfg.paste_azimuth_deg,
     )  # fmt: skip
     if tables is None:
         bb = fort.backbone

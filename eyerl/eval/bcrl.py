@@ -269,17 +269,24 @@ def write_policy_video(
         env.close()
 
 
-def plot_results(path: Path, table: dict[str, dict[str, float]]) -> Path:
-    """Bars per method: target in view / in fovea (left), tool errors in cm (right)."""
+def plot_results(path: Path, table: dict[str, dict[str, float]], title: str = "") -> Path:
+    """Bars per method: target in view / in fovea (left), tool errors in cm (right); with
+    error bars where the table holds ``<metric>_std`` (e.g. over training seeds)."""
     names = list(table)
     x = np.arange(len(names))
+
+    def bars(ax, offset: float, key: str, label: str, scale: float = 1.0) -> None:
+        std = [scale * table[n].get(f"{key}_std", 0.0) for n in names]
+        ax.bar(x + offset, [scale * table[n][key] for n in names], 0.4, label=label,
+               yerr=std if any(std) else None, capsize=3)  # fmt: skip
+
     fig, (a, b) = plt.subplots(1, 2, figsize=(4 + 1.6 * len(names), 4))
-    a.bar(x - 0.2, [table[n]["target_in_view"] for n in names], 0.4, label="in view")
-    a.bar(x + 0.2, [table[n]["target_in_fovea"] for n in names], 0.4, label="in fovea")
+    bars(a, -0.2, "target_in_view", "in view")
+    bars(a, 0.2, "target_in_fovea", "in fovea")
     a.set_ylim(0, 1)
-    a.set_title("target visibility (non-paused steps)")
-    b.bar(x - 0.2, [100 * table[n]["tool_error_m"] for n in names], 0.4, label="mean")
-    b.bar(x + 0.2, [100 * table[n]["final_tool_error_m"] for n in names], 0.4, label="final")
+    a.set_title(f"target visibility (non-paused steps){title}")
+    bars(b, -0.2, "tool_error_m", "mean", 100)
+    bars(b, 0.2, "final_tool_error_m", "final", 100)
     b.set_ylabel("cm")
     b.set_title("hand tool error")
     for ax in (a, b):

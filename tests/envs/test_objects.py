@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from eyerl.data import load_panorama
@@ -106,3 +107,25 @@ def test_paste_seed_fixes_the_placements_whatever_the_env_seed(panoramas_dir):
     assert len(shared) == 3 and placements(1, paste_seed=7) == shared  # training seeds share them
     assert placements(0, paste_seed=8) != shared
     assert placements(0, None) != placements(1, None)  # by default they follow the env's seed
+
+
+def test_objects_are_pasted_inside_the_band_where_the_task_puts_them(panoramas_dir):
+    def placements(**band) -> torch.Tensor:
+        env = make_search_env(
+            [panoramas_dir / "jordan_pond_4096x2048.jpg"], batch_size=2, task="object_search",
+            panorama_width=256, pasted_per_panorama=40, paste_seed=3,
+            pyramid=FovealPyramid(levels=2, resolution=32, fovea_px=480.0), **band,
+        )  # fmt: skip
+        objs = [o for objects in env.base_env._objects for o in objects]
+        return torch.tensor([(o.azimuth, o.elevation) for o in objs]).rad2deg()
+
+    table = placements(paste_elevation_deg=(-55.0, -35.0), paste_azimuth_deg=90.0)
+    assert len(table) == 40
+    assert table[:, 1].min() >= -55.0 - 1e-9 and table[:, 1].max() <= -35.0 + 1e-9
+    assert table[:, 0].abs().max() <= 90.0 + 1e-9 and table[:, 0].abs().max() > 60.0
+    anywhere = placements()
+    assert anywhere[:, 1].max() > -35.0 and anywhere[:, 0].abs().max() > 90.0
+    with pytest.raises(ValueError, match="paste_elevation_deg"):
+        placements(paste_elevation_deg=(-80.0, -35.0))  # below the eye's -60 deg limit
+    with pytest.raises(ValueError, match="paste_azimuth_deg"):
+        placements(paste_azimuth_deg=0.0)
