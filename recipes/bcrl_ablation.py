@@ -14,7 +14,7 @@ Per training seed S, in OUT/seed_S/:
 - ``with_avp/``: BC-RL from it (``recipes/bcrl_train.py --init``), with the baselines trained
   beside it on the same data, budget and initial weights: ``fixed_gaze``, ``exo`` (the eye
   held on the workspace), ``oracle`` (the eye tracks the target) and ``random_eye_bc``;
-- ``without_avp/``: BC-RL from scratch on the same data;
+- ``without_avp/``: BC-RL from scratch (``--init None``) on the same data, all else equal;
 - ``eval_with_avp/``, ``eval_without_avp/``: ``evaluate.py bcrl`` of both on the held-out
   demos (``with_avp/data/heldout``: the same scene, a new seed).
 
@@ -136,7 +136,8 @@ def run_seed(cfg: AblationConfig, seed: int) -> dict[str, dict[str, float]]:
     stage(
         root / ".without_avp.done",
         python("bcrl_train.py", *bcrl_args(cfg), "--out", str(without), "--seed", str(seed),
-               "--data", str(with_avp / "data" / "train"), "--baselines", *resume(without),
+               "--data", str(with_avp / "data" / "train"), "--init", "None", "--baselines",
+               *resume(without),
                "--no-video", nproc=cfg.nproc),
     )  # fmt: skip
     heldout = with_avp / "data" / ("heldout" if not cfg.smoke else "train")

@@ -80,6 +80,7 @@ from eyerl.train.preflight import (
     check_weights,
     with_backbone_weights,
 )
+from eyerl.train.pretrained import avp_eye
 from eyerl.train.rundir import owns_run_dir, write_run_config
 from eyerl.train.tables import quiet_torchrl
 
@@ -112,7 +113,9 @@ class BCRLConfig:
     """The eye: "policy" (PPO), or a scripted baseline eye (the hand alone is trained)."""
     model: Model = "cpu-bcrl"
     init: Path | None = None
-    """An AVP run directory or checkpoint to start from (same model preset)."""
+    """An AVP run directory, checkpoint or eye file to start from (same model preset); cpu-demo:
+    the shipped AVP eye (eyerl.train.pretrained.avp_eye(), docs/bcrl.md); --init None starts
+    from scratch."""
     playback: PlaybackConfig = PlaybackConfig(
         speedup=1.0, frames="distinct", parameterization="absolute", features="lattice"
     )
@@ -125,11 +128,14 @@ class BCRLConfig:
     """Environments per process."""
     iterations: int = 120
     eye_warmup: int = 0
-    """Iterations before the eye's first PPO update (0: from the start, as the paper, whose eye
-    starts from an AVP search policy). A warm-up collects with the near-uniform initial eye
-    while the hand learns to read the target. On cpu-demo (one seed) 20 warm-up iterations did
-    worse than none (the eye looked away after it: in view 0.02-0.18 vs 0.42-0.53 by iteration
-    60), so the default is 0."""
+    """Iterations in which the eye's actor is frozen and its critic alone learns the hand reward
+    (0: PPO from the start). From an AVP eye (cpu-demo: 20) the hand first learns to read the
+    target the AVP eye keeps in view, and PPO's first advantages come from a critic of the hand
+    reward: the AVP critic, fitted to the search reward, values in-view states highly, so its
+    advantages there are negative under the hand reward, and without the warm-up PPO moved a
+    searcher that kept the disc in view 0.9 of the time off it (0.3-0.5 within 10 iterations,
+    one seed; docs/bcrl.md). From scratch (one seed, the earlier cpu-demo), 20 warm-up
+    iterations without a critic update did worse than none."""
     action_set: Literal["paper", "release"] = "paper"
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(
@@ -172,6 +178,9 @@ class BCRLConfig:
     predicted and the demonstrated tool paths drawn over its view (baselines write none)."""
 
 
+#: cpu-demo's eye warm-up from the AVP eye: the hand learns to read the target the AVP eye keeps
+#: in view before PPO may move the eye (docs/bcrl.md).
+EYE_WARMUP = 20
 _BASE = BCRLConfig()
 PRESETS: dict[str, BCRLConfig] = {
     "smoke": dataclasses.replace(
@@ -183,7 +192,9 @@ PRESETS: dict[str, BCRLConfig] = {
         ppo=PPOConfig(entropy_coeff=0.01, lr=5e-4, epochs=1, minibatch_episodes=1),
         bc=BCConfig(epochs=1, minibatch_episodes=1), baselines=("fixed_gaze",),
     ),
-    "cpu-demo": dataclasses.replace(_BASE, baselines=("fixed_gaze",)),
+    "cpu-demo": dataclasses.replace(
+        _BASE, baselines=("fixed_gaze",), init=avp_eye(), eye_warmup=EYE_WARMUP
+    ),
     "paper": dataclasses.replace(
         _BASE, model="paper", iterations=3400, device="cuda", threads=0,
         playback=PlaybackConfig(frames="cache"),
@@ -355,8 +366,8 @@ def train(cfg: BCRLConfig, ctx: DistContext) -> Path:
         t0 = time.perf_counter()
         batch = next(batches)
         metrics = rollout_metrics(batch, fort.config.pyramid)
-        if eye_learner is not None and it >= cfg.eye_warmup:
-            metrics.update(eye_learner.update(batch))
+        if eye_learner is not None:  # in the warm-up, the critic alone learns the hand reward
+            metrics.update(eye_learner.update(batch, critic_only=it < cfg.eye_warmup))
         metrics.update(hand_learner.update(batch))
         del batch
         gc.collect()  # the batch's TensorDicts sit in reference cycles: free them now

@@ -203,8 +203,14 @@ class PPOLearner:
             reduce_gradients, trunk=operator.module[0],
         )  # fmt: skip
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """PPO on a [B, T] batch of whole episodes; returns mean losses and diagnostics."""
+    def update(self, batch: TensorDictBase, *, critic_only: bool = False) -> dict[str, float]:
+        """PPO on a [B, T] batch of whole episodes; returns mean losses and diagnostics.
+
+        ``critic_only``: fit the value head alone (with a ``trunk``, as :meth:`shared` builds:
+        the trunk runs without grad and only the value loss is minimised, so the trunk and the
+        actor stay as they are), e.g.
+        while a pretrained actor collects under a new reward, so that PPO's first advantages
+        come from a critic of that reward, not of the one it was pretrained on."""
         cfg = self.config
         if batch.ndim != 2:
             raise ValueError(
@@ -224,10 +230,13 @@ class PPOLearner:
         for _ in range(cfg.epochs):
             for minibatch in buffer:
                 if self.trunk is not None:
-                    minibatch = self.trunk(minibatch)
+                    with torch.no_grad() if critic_only else contextlib.nullcontext():
+                        minibatch = self.trunk(minibatch)
                 losses = self.loss(minibatch)
                 total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
-                if cfg.guide_coeff:
+                if critic_only:
+                    total = losses["loss_critic"]
+                elif cfg.guide_coeff:
                     guide = self._guide_loss(minibatch)
                     total = total + cfg.guide_coeff * guide
                     sums["loss_guide"] = sums.get("loss_guide", 0.0) + float(guide.detach())

@@ -46,6 +46,13 @@ def pretrained_eye() -> Path:
     return Path(__file__).resolve().parent.parent / "assets" / "pretrained" / "search_eye.pt"
 
 
+def avp_eye() -> Path:
+    """The shipped AVP eye for BC-RL (``eyerl/assets/pretrained/avp_eye.pt``): the cpu-bcrl
+    model's eye, trained by object search on the synthetic demos' disc where it lies (the AVP
+    preset "bcrl-task"); cpu-demo BC-RL starts from it (docs/bcrl.md is its model card)."""
+    return pretrained_eye().with_name("avp_eye.pt")
+
+
 def is_eye_file(path: str | Path) -> bool:
     """True for the name "pretrained" or a ``.pt`` file with its ``.json`` beside it."""
     p = Path(path)

@@ -118,10 +118,21 @@ def test_resume_is_exact(panoramas_dir, tmp_path):
     collector.shutdown()
 
 
+def shared_operator(features: nn.Module) -> ActorValueOperator:
+    """``features`` as the trunk of an actor (9 logits) and a critic, each a linear head."""
+    keys = ["pyramid", "target_view", "gaze"]
+    trunk = TensorDictModule(features, in_keys=keys, out_keys=["hidden"])
+    logits = TensorDictModule(nn.Linear(16, 9), in_keys=["hidden"], out_keys=["logits"])
+    actor = ProbabilisticActor(
+        logits, in_keys=["logits"], distribution_class=torch.distributions.Categorical,
+        return_log_prob=True,
+    )  # fmt: skip
+    return ActorValueOperator(trunk, actor, ValueOperator(nn.Linear(16, 1), ["hidden"]))
+
+
 def test_a_shared_trunk_runs_once_and_learns_exactly_as_running_it_twice(panoramas_dir):
     # PPOLearner.shared runs an ActorValueOperator's trunk once per minibatch; the update must
     # equal the plain learner's, whose actor and critic each run the trunk.
-    keys = ["pyramid", "target_view", "gaze"]
     calls = [0]
 
     class Counting(Features):
@@ -131,13 +142,7 @@ def test_a_shared_trunk_runs_once_and_learns_exactly_as_running_it_twice(panoram
 
     def operator(seed):
         torch.manual_seed(seed)
-        trunk = TensorDictModule(Counting(16), in_keys=keys, out_keys=["hidden"])
-        logits = TensorDictModule(nn.Linear(16, 9), in_keys=["hidden"], out_keys=["logits"])
-        actor = ProbabilisticActor(
-            logits, in_keys=["logits"], distribution_class=torch.distributions.Categorical,
-            return_log_prob=True,
-        )  # fmt: skip
-        return ActorValueOperator(trunk, actor, ValueOperator(nn.Linear(16, 1), ["hidden"]))
+        return shared_operator(Counting(16))
 
     env, *_ = build(panoramas_dir)
     torch.manual_seed(1)
@@ -301,3 +306,23 @@ def test_guide_sweep_turns_one_way_out_of_sight_and_toward_the_target_in_sight()
     assert out["guide_weight"].tolist() == [1.0] * 5  # every step is taught
     with pytest.raises(ValueError, match="sweep needs visible_deg"):
         GuideAction(deltas, (-60.0, 60.0), sweep=True)
+
+
+def test_critic_only_updates_fit_the_value_head_and_leave_the_trunk_and_actor(panoramas_dir):
+    # BC-RL's warm-up from an AVP eye: the critic alone learns the new reward.
+    torch.manual_seed(0)
+    op = shared_operator(Features(16))
+    trunk, actor, value = op.module[0], op.get_policy_head(), op.get_value_head()
+    env, *_ = build(panoramas_dir)
+    with torch.no_grad():
+        batch = env.rollout(STEPS, op.get_policy_operator(), break_when_any_done=False)
+    learner = PPOLearner.shared(op, PPOConfig(epochs=4, minibatch_episodes=1, lr=1e-2), 4)
+    fixed = params(trunk, actor)
+    head = params(value)
+    first = learner.update(batch.clone(), critic_only=True)["loss_critic"]
+    for _ in range(5):
+        last = learner.update(batch.clone(), critic_only=True)["loss_critic"]
+    assert torch.equal(params(trunk, actor), fixed)
+    assert not torch.equal(params(value), head) and last < first
+    learner.update(batch.clone())  # a full update moves the rest
+    assert not torch.equal(params(trunk, actor), fixed)

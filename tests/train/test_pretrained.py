@@ -117,3 +117,36 @@ def test_eyerl_view_runs_the_shipped_eye_in_search_mode_unless_told_otherwise(tm
     assert ViewCommand(untrained=True).config().checkpoint is None
     assert ViewCommand(checkpoint=tmp_path).config().checkpoint == tmp_path
     assert ViewCommand(data=tmp_path).config().checkpoint is None  # demo mode needs a hand
+
+
+def test_the_shipped_avp_eye_keeps_the_task_target_in_view_in_bcrl(tmp_path):
+    """The AVP eye in the package (docs/bcrl.md), which cpu-demo BC-RL starts from: small, and
+    in BC-RL's env on new synthetic reach demos (unseen seed) it keeps the disc in view on most
+    steps, several times as often as a random eye (there: 0.9 vs 0.23 on the held-out set)."""
+    from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
+
+    from eyerl.data import SynthConfig, assets_dir, write_synth_dataset
+    from eyerl.train.bcrl import PlaybackConfig, bcrl_eye, make_bcrl_env, target_visibility
+    from eyerl.train.pretrained import avp_eye
+
+    path = avp_eye()
+    assert path.stat().st_size + path.with_suffix(".json").stat().st_size <= 5_000_000
+    fort, run = load_fort(path)
+    assert run["model"] == "cpu-bcrl" and not run["read_target"]
+    synth = SynthConfig(
+        episodes=3, seed=4321, seconds=10.0, fps=15.0, width=512, chunk_length=15, crf=0,
+        placement_bins=(12, 3),
+    )  # fmt: skip
+    data = write_synth_dataset(assets_dir() / "jordan_pond_4096x2048.jpg", tmp_path / "d", synth)
+    pb = PlaybackConfig(speedup=1.0, frames="distinct", features="lattice")
+    env = make_bcrl_env(data, fort, pb, batch_size=8, seed=1)
+    torch.manual_seed(0)
+    shares = {}
+    for name, eye in (("avp", bcrl_eye(fort, env).get_policy_operator()),
+                      ("random", RandomPolicy(env.action_spec))):  # fmt: skip
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            td = env.rollout(pb.episode_steps, eye, break_when_any_done=False)
+        view, _ = target_visibility(td["next"], fort.config.pyramid)
+        live = ~td["next", "paused"].squeeze(-1)
+        shares[name] = float(view[live].float().mean())
+    assert shares["avp"] > 0.6 and shares["avp"] > 2 * shares["random"], shares
