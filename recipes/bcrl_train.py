@@ -129,7 +129,7 @@ class BCRLConfig:
     iterations: int = 120
     eye_warmup: int = 0
     """Iterations in which the eye's actor is frozen and its critic alone learns the hand reward
-    (0: PPO from the start). From an AVP eye (cpu-demo: 20) the hand first learns to read the
+    (0: PPO from the start). From an AVP eye (cpu-demo: 40) the hand first learns to read the
     target the AVP eye keeps in view, and PPO's first advantages come from a critic of the hand
     reward: the AVP critic, fitted to the search reward, values in-view states highly, so its
     advantages there are negative under the hand reward, and without the warm-up PPO moved a
@@ -142,7 +142,8 @@ class BCRLConfig:
             entropy_coeff=0.01, lr=5e-4, epochs=4, minibatch_frames=1040, gamma=0.9
         )
     )
-    """cpu-demo: the paper's entropy and lr; 4 epochs of flat 1040-step minibatches (the eye is
+    """The paper's entropy and lr (cpu-demo, from its AVP eye: entropy 0.001 and critic weight
+    0.01, see EYE_WARMUP); 4 epochs of flat 1040-step minibatches (the eye is
     memoryless; few large minibatches cost far less per step than many small ones, and frames
     are cheap on the lattice, so fresh data replaces repeated passes: before the fast path, 10
     epochs of 2-episode minibatches); gamma 0.9, as looking at the target pays within about a
@@ -179,8 +180,11 @@ class BCRLConfig:
 
 
 #: cpu-demo's eye warm-up from the AVP eye: the hand learns to read the target the AVP eye keeps
-#: in view before PPO may move the eye (docs/bcrl.md).
-EYE_WARMUP = 20
+#: in view before PPO may move the eye (docs/bcrl.md). cpu-demo's PPO also keeps the AVP eye's
+#: behaviour unless the hand reward says otherwise: a small entropy bonus (0.001; 0.01 spread
+#: the peaked AVP policy toward uniform) and a small critic weight (0.01: the critic shares
+#: the eye's trunk, and at 0.5 its large early errors reshaped the trunk the actor reads).
+EYE_WARMUP = 40
 _BASE = BCRLConfig()
 PRESETS: dict[str, BCRLConfig] = {
     "smoke": dataclasses.replace(
@@ -193,7 +197,11 @@ PRESETS: dict[str, BCRLConfig] = {
         bc=BCConfig(epochs=1, minibatch_episodes=1), baselines=("fixed_gaze",),
     ),
     "cpu-demo": dataclasses.replace(
-        _BASE, baselines=("fixed_gaze",), init=avp_eye(), eye_warmup=EYE_WARMUP
+        _BASE, baselines=("fixed_gaze",), init=avp_eye(), eye_warmup=EYE_WARMUP,
+        ppo=PPOConfig(
+            entropy_coeff=0.001, critic_coeff=0.01, lr=5e-4, epochs=4, minibatch_frames=1040,
+            gamma=0.9,
+        ),
     ),
     "paper": dataclasses.replace(
         _BASE, model="paper", iterations=3400, device="cuda", threads=0,
