@@ -90,8 +90,9 @@ def check_evaluator_on_scripted_eyes(run_dir, out) -> None:
 
 
 def test_eye_warmup_and_hand_replay_resume_exactly(tmp_path):
-    """The eye stays as initialised through its warm-up; with the hand's replay of past batches
-    (saved in the checkpoint) an interrupted run resumes to the same weights."""
+    """The eye's actor (its stream and action head) stays as initialised
+    through its warm-up while its critic learns; with the hand's replay of past batches (saved
+    in the checkpoint) an interrupted run resumes to the same weights."""
     from eyerl.train.bcrl import BCConfig
     from eyerl.train.loading import load_fort
 
@@ -106,13 +107,18 @@ def test_eye_warmup_and_hand_replay_resume_exactly(tmp_path):
     initial = bt.build_fort(smoke)
 
     def eye(fort) -> torch.Tensor:
-        return torch.cat([p.detach().flatten() for p in fort.eye_parameters()])
+        actor = [*fort.eye.parameters(), *fort.eye_logits.parameters()]
+        return torch.cat([p.detach().flatten() for p in actor])
+
+    def critic(fort) -> torch.Tensor:
+        return torch.cat([p.detach().flatten() for p in fort.eye_value.parameters()])
 
     def hand(fort) -> torch.Tensor:
         return torch.cat([p.detach().flatten() for p in fort.hand_parameters()])
 
     at_warmup_end, _ = load_fort(first)
     assert torch.equal(eye(at_warmup_end), eye(initial))
+    assert not torch.equal(critic(at_warmup_end), critic(initial))  # the critic warm-up
     assert not torch.equal(hand(at_warmup_end), hand(initial))
     assert not torch.equal(eye(load_fort(last)[0]), eye(initial))  # PPO after the warm-up
 
