@@ -216,18 +216,18 @@ def test_prepared_readout_inputs_give_the_same_update_without_a_view_lookup(fort
         if not prepare:
             trunk.prepare = None  # the learner then skips it
         calls = [0]
-        lookup = tables.lookup
+        lookup = tables.lookup_views
 
         def counting(*args, lookup=lookup, calls=calls):
             calls[0] += 1
             return lookup(*args)
 
-        tables.lookup = counting
+        tables.lookup_views = counting
         torch.manual_seed(1)
         try:
             learner.update(b := batch.clone())
         finally:
-            tables.lookup = lookup
+            tables.lookup_views = lookup
         view_lookups.append(calls[0])
         results.append(torch.cat([p.detach().flatten() for p in model.parameters()]))
         if prepare:
