@@ -178,7 +178,8 @@ def main(cfg: Config) -> dict:
     if run.threads > 0:
         torch.set_num_threads(run.threads)
     if cfg.worker is not None:
-        return worker(bt, run, cfg) or {}
+        worker(bt, run, cfg)
+        return {}
     runs = {"now": run}
     if cfg.compare:
         runs = {"before": before_fast_path(run), **runs}

@@ -190,18 +190,15 @@ PRESETS: dict[str, BCRLConfig] = {
     "smoke": dataclasses.replace(
         _BASE, model="tiny", batch_size=2, iterations=2, checkpoint_every=1, eval_sets=False,
         synth=SynthConfig(episodes=2, seconds=3.0, fps=15.0, width=256, chunk_length=6, crf=0),
-        playback=PlaybackConfig(episode_steps=8, paused_steps=2, speedup=1.0, frames="distinct",
-            features="lattice",
+        playback=PlaybackConfig(
+            episode_steps=8, paused_steps=2, speedup=1.0, frames="distinct", features="lattice"
         ),
         ppo=PPOConfig(entropy_coeff=0.01, lr=5e-4, epochs=1, minibatch_episodes=1),
         bc=BCConfig(epochs=1, minibatch_episodes=1), baselines=("fixed_gaze",),
     ),
     "cpu-demo": dataclasses.replace(
         _BASE, baselines=("fixed_gaze",), init=avp_eye(), eye_warmup=EYE_WARMUP,
-        ppo=PPOConfig(
-            entropy_coeff=0.001, critic_coeff=0.01, lr=5e-4, epochs=4, minibatch_frames=1040,
-            gamma=0.9,
-        ),
+        ppo=dataclasses.replace(_BASE.ppo, entropy_coeff=0.001, critic_coeff=0.01),
     ),
     "paper": dataclasses.replace(
         _BASE, model="paper", iterations=3400, device="cuda", threads=0,

@@ -208,9 +208,9 @@ class PPOLearner:
 
         ``critic_only``: fit the value head alone (with a ``trunk``, as :meth:`shared` builds:
         the trunk runs without grad and only the value loss is minimised, so the trunk and the
-        actor stay as they are), e.g.
-        while a pretrained actor collects under a new reward, so that PPO's first advantages
-        come from a critic of that reward, not of the one it was pretrained on."""
+        actor stay as they are), e.g. while a pretrained actor collects under a new reward, so
+        that PPO's first advantages come from a critic of that reward, not of the one it was
+        pretrained on."""
         cfg = self.config
         if batch.ndim != 2:
             raise ValueError(
