@@ -186,14 +186,23 @@ class Injector:
             raise KeyboardInterrupt
 
 
-def motors_running(sim: Any) -> int:
-    """Eye motors still turning, or without a Stop after their last non-zero velocity."""
+def motors_running(sim: Any, margin: float = 0.05) -> int:
+    """Eye motors without a Stop after their last non-zero velocity, or still turning once the
+    Stop has had time to brake them (a motor decelerates at its ``max_accel``: up to
+    ``max_speed / max_accel`` s, plus ``margin`` s; checking sooner counts braking as running)."""
     running = 0
     for motor in (1, 2):
         velocities = [c for c in sim.received(motor, CommandKind.VELOCITY) if c.command.rate]
         last = velocities[-1].time if velocities else 0.0
-        stopped = not velocities or sim.received(motor, CommandKind.STOP, since=last)
-        running += int(sim.state(motor)[1] != 0.0 or not stopped)
+        stops = sim.received(motor, CommandKind.STOP, since=last)
+        if velocities and not stops:
+            running += 1
+            continue
+        config = sim.motors[motor].config
+        braked_by = (stops[0].time if stops else 0.0) + config.max_speed / config.max_accel
+        while sim.state(motor)[1] != 0.0 and time.monotonic() < braked_by + margin:
+            time.sleep(0.002)
+        running += int(sim.state(motor)[1] != 0.0)
     return running
 
 
