@@ -79,15 +79,26 @@ def load_objects(panorama: str | Path) -> list[SceneObject]:
     return objects
 
 
-def disc_sprite(size: int = 128) -> np.ndarray:
-    """An E-stop-like target: a red disc with a yellow ring, (size, size, 4) uint8 RGBA."""
+def _ring_sprite(size: int, rings: tuple[tuple[float, tuple[int, int, int]], ...]) -> np.ndarray:
+    """A round sprite, (size, size, 4) uint8 RGBA: each (radius, RGB) ring, outermost first,
+    paints the disc of that radius (a fraction of the half-size); outside them it is clear."""
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
     r = np.hypot(xx - (size - 1) / 2, yy - (size - 1) / 2) / (size / 2)
     rgba = np.zeros((size, size, 4), np.uint8)
-    rgba[r <= 1.0] = (250, 210, 20, 255)
-    rgba[r <= 0.8] = (210, 20, 25, 255)
-    rgba[r <= 0.25] = (120, 10, 15, 255)
+    for radius, rgb in rings:
+        rgba[r <= radius] = (*rgb, 255)
     return rgba
+
+
+def disc_sprite(size: int = 128) -> np.ndarray:
+    """An E-stop-like target: a red disc with a yellow ring, (size, size, 4) uint8 RGBA."""
+    return _ring_sprite(size, ((1.0, (250, 210, 20)), (0.8, (210, 20, 25)), (0.25, (120, 10, 15))))
+
+
+def bucket_sprite(size: int = 128) -> np.ndarray:
+    """A bucket seen from above, the pick-and-place task's place: a blue disc with a white rim,
+    darker inside, (size, size, 4) uint8 RGBA like :func:`disc_sprite`."""
+    return _ring_sprite(size, ((1.0, (245, 245, 245)), (0.8, (30, 90, 210)), (0.55, (15, 45, 120))))
 
 
 def paste_sprite(panorama: Tensor, sprite: np.ndarray, obj: SceneObject) -> Tensor:
