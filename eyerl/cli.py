@@ -34,7 +34,7 @@ from eyerl.data.lerobot_export import ExportConfig, export_lerobot
 from eyerl.data.panoramas import load_panorama
 from eyerl.data.stats import Parameterization
 from eyerl.data.sync import WiggleSync
-from eyerl.data.synth import SynthConfig, write_synth_dataset
+from eyerl.data.synth import SynthConfig, SynthTask, write_synth_dataset
 from eyerl.errors import HANDLED, debug_requested, report
 from eyerl.io import write_image
 from eyerl.render import (
@@ -267,14 +267,16 @@ class ImportLeRobotCommand:
 
 @dataclass(frozen=True)
 class SynthCommand:
-    """Write a synthetic reaching dataset from a real panorama or 360 video."""
+    """Write a synthetic demo dataset (reach or pick_place) from a real panorama or 360 video."""
 
     background: Path
     """Equirect panorama (JPEG/PNG/HDR) or 360 video."""
     out: Path
     """The dataset folder to create."""
-    task: Literal["reach"] = "reach"
-    """Scripted task: hover the tool above a target that moves every few seconds."""
+    task: SynthTask = "reach"
+    """Scripted task: "reach" hovers the tool above a target that moves every few seconds;
+    "pick_place" picks a red disc and places it on a bucket, both anywhere within +-105
+    degrees (docs/bcrl.md)."""
     episodes: int = 4
     """Number of episodes."""
     seed: int = 0

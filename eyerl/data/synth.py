@@ -1,14 +1,21 @@
-"""Synthetic reaching demos in the real dataset format, from a real panorama or 360 video.
+"""Synthetic demos in the real dataset format, from a real panorama or 360 video.
 
 The scene (world = eye frame, docs/conventions.md): the UR5e's base sits ``eye_height_m``
 below the eye on the table plane, turned 180 degrees about z so that the arm's natural front
-(its base frame's -x) faces the eye's forward (+x). A target, a red E-stop-like disc
-(:func:`eyerl.data.objects.disc_sprite`), lies on the table on an arc around the robot: at
-distance ``arc_radius_m`` from the base and azimuth within +-``arc_azimuth_deg``, so the eye
-sees it below the horizon. It jumps to a new place every ``move_every_s`` seconds; the arm,
-scripted with IK (:meth:`eyerl.kinematics.UR5e.inverse`), moves its tool to hover
-``hover_m`` above it with a minimum-jerk joint motion of ``move_time_s``, pointing down, the
-gripper fixed. Every frame is annotated with the target's (azimuth, elevation, angular radius).
+(its base frame's -x) faces the eye's forward (+x). Objects lie on the table on an arc around
+the robot: at distance ``arc_radius_m`` from the base and azimuth within +-``arc_azimuth_deg``,
+so the eye sees them below the horizon. The arm is scripted with IK
+(:meth:`eyerl.kinematics.UR5e.inverse`): it moves its tool, pointing down, to hover ``hover_m``
+above an object with a minimum-jerk joint motion. Every frame is annotated with its target's
+(azimuth, elevation, angular radius). Two tasks:
+
+- ``reach``: the target, a red E-stop-like disc (:func:`eyerl.data.objects.disc_sprite`), jumps
+  to a new place every ``move_every_s`` seconds and the arm hovers above it, the gripper fixed.
+- ``pick_place`` (towel-in-bucket in miniature): a red disc A and a bucket B
+  (:func:`eyerl.data.objects.bucket_sprite`) at two places ``min_separation_deg`` apart. From
+  ``Q_HOME`` the arm waits ``start_hold_s``, reaches above A, closes the gripper over
+  ``grasp_s`` (A then leaves the frames: it is in the gripper), carries to above B, opens the
+  gripper and stays. The target is A until the gripper is fully closed, B from then on.
 
 The seed fixes every placement, timing and background offset: the same seed gives the same
 dataset (tables bit for bit; videos too, as x264 encodes deterministically).
@@ -20,13 +27,13 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TypeVar
 
 import numpy as np
 import torch
 
 from eyerl.data.demos import EpisodeTable
-from eyerl.data.objects import SceneObject, disc_sprite, paste_sprite
+from eyerl.data.objects import SceneObject, bucket_sprite, disc_sprite, paste_sprite
 from eyerl.data.panoramas import PANORAMA_SUFFIXES, load_panorama
 from eyerl.data.stats import Parameterization
 from eyerl.data.video import DatasetError, iter_frames, probe_video
@@ -36,49 +43,70 @@ from eyerl.kinematics import UR5e
 #: UR5e joints (rad) with the tool 0.49 m in front of the base (base -x), pointing down.
 Q_HOME = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
 
+#: Each frame's objects to draw: indices into the episode's objects, the frame's target first.
+Drawn = list[tuple[int, ...]]
+SynthTask = Literal["reach", "pick_place"]
+#: Per task: the widest placement arc allowed, +-degrees, which is also its default.
+ARC_AZIMUTH_LIMIT_DEG: dict[str, float] = {"reach": 90.0, "pick_place": 105.0}
+#: Per task: the default duration (s) of an arm motion. A pick_place carry spans up to 210
+#: degrees, which in 2 s keeps the base joint near a UR5e's 180 deg/s.
+MOVE_TIME_S: dict[str, float] = {"reach": 1.0, "pick_place": 2.0}
+
 
 @dataclass(frozen=True)
 class SynthConfig:
-    """A synthetic reaching dataset. Distances in metres, times in seconds, angles in degrees.
+    """A synthetic demo dataset. Distances in metres, times in seconds, angles in degrees.
 
     Args:
-        task: the scripted task ("reach": hover the tool above the target).
+        task: the scripted task: "reach" (hover the tool above a target that jumps) or
+            "pick_place" (pick A, place it on B; see the module docstring).
         episodes: number of episodes.
         seed: fixes placements, timings and background offsets.
         seconds: length of each episode.
         fps: frame rate; None takes the background video's, or 30 for a panorama.
         width: width of the written equirect videos (height = width / 2).
-        move_every_s: (min, max) time between target moves, drawn uniformly.
-        move_time_s: duration of the arm's reach to a new target.
-        arc_azimuth_deg: targets lie within +- this azimuth of straight ahead.
-        arc_radius_m: (min, max) distance of a target from the robot's base.
+        move_every_s: reach: (min, max) time between target moves, drawn uniformly.
+        move_time_s: duration of each arm motion; None: the task's default (``MOVE_TIME_S``:
+            1.0 for reach, 2.0 for pick_place).
+        arc_azimuth_deg: objects lie within +- this azimuth of straight ahead; None: the task's
+            limit (``ARC_AZIMUTH_LIMIT_DEG``: 90 for reach, 105 for pick_place, a 210-degree
+            workspace that puts most objects outside the eye's first, straight-ahead view).
+        arc_radius_m: (min, max) distance of an object from the robot's base.
         eye_height_m: height of the eye above the table and the robot's base.
-        hover_m: height of the tool (flange) above the target.
-        target_radius_m: physical radius of the target disc.
-        gripper: the fixed gripper value (0 open .. 1 closed).
+        hover_m: height of the tool (flange) above an object.
+        target_radius_m: physical radius of every object (the disc and the bucket).
+        gripper: reach: the fixed gripper value (0 open .. 1 closed).
+        start_hold_s: pick_place: (min, max) time at ``Q_HOME`` before the reach, drawn
+            uniformly.
+        grasp_s: pick_place: duration of closing (and of opening) the gripper.
+        min_separation_deg: pick_place: least azimuth between A and B.
         chunk_length: K, the dataset's action chunk length (frames).
         parameterization: the dataset's chunk actions.
-        placement_bins: (azimuth bins, distance bins): targets are placed at the centres of a grid
-            over the arc (e.g. (12, 3): 36 places) instead of anywhere on it, so that episodes
-            with other seeds revisit the same places (None: continuous placements).
+        placement_bins: (azimuth bins, distance bins): objects are placed at the centres of a
+            grid over the arc (e.g. (12, 3): 36 places) instead of anywhere on it, so that
+            episodes with other seeds revisit the same places (None: continuous placements);
+            pick_place puts A and B in different bins.
         crf: x264 quality of the videos (0: lossless, so frames that repeat decode to identical
             pixels and content-keyed feature caches hit; 18: visually lossless, smaller files).
     """
 
-    task: Literal["reach"] = "reach"
+    task: SynthTask = "reach"
     episodes: int = 4
     seed: int = 0
     seconds: float = 10.0
     fps: float | None = None
     width: int = 512
     move_every_s: tuple[float, float] = (2.0, 4.0)
-    move_time_s: float = 1.0
-    arc_azimuth_deg: float = 90.0
+    move_time_s: float | None = None
+    arc_azimuth_deg: float | None = None
     arc_radius_m: tuple[float, float] = (0.4, 0.6)
     eye_height_m: float = 0.5
     hover_m: float = 0.15
     target_radius_m: float = 0.05
     gripper: float = 0.0
+    start_hold_s: tuple[float, float] = (0.5, 1.5)
+    grasp_s: float = 0.5
+    min_separation_deg: float = 30.0
     chunk_length: int = 30
     parameterization: Parameterization = "absolute"
     placement_bins: tuple[int, int] | None = None
@@ -89,21 +117,64 @@ class SynthConfig:
             raise ValueError(
                 f"SynthConfig: need episodes >= 1, seconds > 0, width >= 16 and a multiple of 4: {self}"
             )
-        if not 0 < self.move_every_s[0] <= self.move_every_s[1] or self.move_time_s <= 0:
+        if not 0 < self.move_every_s[0] <= self.move_every_s[1] or self.move_duration_s <= 0:
             raise ValueError(
                 f"SynthConfig: need 0 < min <= max move_every_s and move_time_s > 0: {self}"
             )
-        if (
-            not 0 < self.arc_azimuth_deg <= 90
-            or not 0.2 <= self.arc_radius_m[0] <= self.arc_radius_m[1] <= 0.75
-        ):
+        limit = ARC_AZIMUTH_LIMIT_DEG[self.task]
+        if not 0 < self.arc_deg <= limit:
             raise ValueError(
-                f"SynthConfig: arc_azimuth_deg in (0, 90], 0.2 <= arc_radius_m <= 0.75 m: {self}"
+                f"SynthConfig: arc_azimuth_deg must lie in (0, {limit:g}] for task {self.task!r} "
+                f"(reach up to 90, pick_place up to 105), got {self.arc_azimuth_deg}"
             )
+        if not 0.2 <= self.arc_radius_m[0] <= self.arc_radius_m[1] <= 0.75:
+            raise ValueError(f"SynthConfig: need 0.2 <= arc_radius_m <= 0.75 m: {self}")
         if self.placement_bins is not None and min(self.placement_bins) < 1:
             raise ValueError(f"SynthConfig: placement_bins must be >= 1, got {self.placement_bins}")
         if not 0 <= self.gripper <= 1:
             raise ValueError(f"SynthConfig: gripper must lie in [0, 1], got {self.gripper}")
+        if not 0 <= self.start_hold_s[0] <= self.start_hold_s[1] or self.grasp_s <= 0:
+            raise ValueError(
+                f"SynthConfig: need 0 <= min <= max start_hold_s and grasp_s > 0, got "
+                f"start_hold_s={self.start_hold_s}, grasp_s={self.grasp_s}"
+            )
+        if self.task == "pick_place":
+            self._check_pick_place()
+
+    def _check_pick_place(self) -> None:
+        if self.timeline_s > self.seconds:
+            raise ValueError(
+                f"SynthConfig: seconds={self.seconds:g} is too short for pick_place, whose "
+                f"timeline takes up to {self.timeline_s:g} s (max start_hold_s + 2 x "
+                f"(move_time_s + grasp_s))"
+            )
+        bins = self.placement_bins
+        # Continuous placements need a gap narrower than the arc, bins a pair of bin centres.
+        widest = 2 * self.arc_deg * ((bins[0] - 1) / bins[0] if bins else 1.0)
+        sep = self.min_separation_deg
+        if not 0 <= sep <= widest or (bins is None and sep == widest) or bins == (1, 1):
+            raise ValueError(
+                f"SynthConfig: min_separation_deg={sep:g} must lie in "
+                f"[0, {widest:g}], the widest azimuth gap between two places (of "
+                f"placement_bins={bins}, arc_azimuth_deg={self.arc_deg:g})"
+            )
+
+    @property
+    def arc_deg(self) -> float:
+        """Half-width of the placement arc (deg): ``arc_azimuth_deg`` or the task's limit."""
+        if self.arc_azimuth_deg is None:
+            return ARC_AZIMUTH_LIMIT_DEG[self.task]
+        return self.arc_azimuth_deg
+
+    @property
+    def move_duration_s(self) -> float:
+        """Duration of each arm motion (s): ``move_time_s`` or the task's default."""
+        return MOVE_TIME_S[self.task] if self.move_time_s is None else self.move_time_s
+
+    @property
+    def timeline_s(self) -> float:
+        """pick_place: the longest scripted timeline (s), at the longest start hold."""
+        return self.start_hold_s[1] + 2 * (self.move_duration_s + self.grasp_s)
 
     @property
     def T_eye_urbase(self) -> np.ndarray:
@@ -142,13 +213,36 @@ class Background:
 def _placements(cfg: SynthConfig, rng: np.random.Generator, n: int) -> np.ndarray:
     """(n, 2) target (eye azimuth rad, distance from the base m)."""
     if cfg.placement_bins is None:
-        az = rng.uniform(-1, 1, n) * math.radians(cfg.arc_azimuth_deg)
+        az = rng.uniform(-1, 1, n) * math.radians(cfg.arc_deg)
         return np.stack((az, rng.uniform(*cfg.arc_radius_m, n)), -1)
     n_az, n_r = cfg.placement_bins
-    u = (rng.integers(0, n_az, n) + 0.5) / n_az
-    v = (rng.integers(0, n_r, n) + 0.5) / n_r
+    return _bin_centres(cfg, rng.integers(0, n_az, n), rng.integers(0, n_r, n))
+
+
+def _bin_centres(cfg: SynthConfig, i_az: np.ndarray, i_r: np.ndarray) -> np.ndarray:
+    """(n, 2) (eye azimuth rad, distance m) of the centres of placement bins (i_az, i_r)."""
+    assert cfg.placement_bins is not None
+    n_az, n_r = cfg.placement_bins
+    u = (i_az + 0.5) / n_az
+    v = (i_r + 0.5) / n_r
     lo, hi = cfg.arc_radius_m
-    return np.stack(((2 * u - 1) * math.radians(cfg.arc_azimuth_deg), lo + v * (hi - lo)), -1)
+    return np.stack(((2 * u - 1) * math.radians(cfg.arc_deg), lo + v * (hi - lo)), -1)
+
+
+def _pick_and_place(cfg: SynthConfig, rng: np.random.Generator) -> np.ndarray:
+    """(2, 2) places of A then B: in different bins, ``min_separation_deg`` apart in azimuth."""
+    sep = math.radians(cfg.min_separation_deg) - 1e-9  # bin gaps may equal it exactly
+    if cfg.placement_bins is None:
+        while True:
+            places = _placements(cfg, rng, 2)
+            if abs(places[0, 0] - places[1, 0]) >= sep:
+                return places
+    n_az, n_r = cfg.placement_bins
+    i_az, i_r = np.divmod(np.arange(n_az * n_r), n_r)
+    centres = _bin_centres(cfg, i_az, i_r)
+    gap = np.abs(centres[:, None, 0] - centres[None, :, 0])
+    pairs = np.argwhere((gap >= sep) & ~np.eye(len(centres), dtype=bool))
+    return centres[pairs[rng.integers(len(pairs))]]
 
 
 def _reach(arm: UR5e, cfg: SynthConfig, places: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -171,10 +265,46 @@ def _reach(arm: UR5e, cfg: SynthConfig, places: np.ndarray) -> tuple[np.ndarray,
     return q.numpy(), ok.numpy()
 
 
+_Tau = TypeVar("_Tau", float, np.ndarray)
+
+
+def _min_jerk(tau: _Tau) -> _Tau:
+    """The minimum-jerk profile 0 -> 1 over tau in [0, 1]."""
+    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+
+
+def _scene_objects(cfg: SynthConfig, places: np.ndarray, names: list[str]) -> list[SceneObject]:
+    """The objects on the table at ``places`` (n, 2), as the eye sees them."""
+    dist = np.hypot(places[:, 1], cfg.eye_height_m)
+    return [
+        SceneObject(
+            name, float(a), -math.atan2(cfg.eye_height_m, r), math.atan2(cfg.target_radius_m, d)
+        )
+        for name, (a, r), d in zip(names, places, dist, strict=True)
+    ]
+
+
+def _annotate(objects: list[SceneObject], drawn: Drawn) -> np.ndarray:
+    """(T, 3) each frame's target (azimuth, elevation, angular radius): its first drawn object."""
+    return np.array(
+        [(objects[d[0]].azimuth, objects[d[0]].elevation, objects[d[0]].radius) for d in drawn]
+    )
+
+
 def synth_episode(
     cfg: SynthConfig, arm: UR5e, rng: np.random.Generator, fps: float
-) -> tuple[EpisodeTable, list[SceneObject], np.ndarray]:
-    """One episode's table, its distinct targets, and each frame's target index (T,)."""
+) -> tuple[EpisodeTable, list[SceneObject], Drawn]:
+    """One episode's table, its objects, and each frame's objects to draw (indices into the
+    objects, the frame's target first). Reach: the distinct targets, one drawn a frame;
+    pick_place: [A, B], both drawn until the grasp completes, then B alone."""
+    if cfg.task == "pick_place":
+        return _pick_place_episode(cfg, arm, rng, fps)
+    return _reach_episode(cfg, arm, rng, fps)
+
+
+def _reach_episode(
+    cfg: SynthConfig, arm: UR5e, rng: np.random.Generator, fps: float
+) -> tuple[EpisodeTable, list[SceneObject], Drawn]:
     n_frames = max(2, round(cfg.seconds * fps))
     times, t = [0.0], 0.0
     while True:
@@ -200,35 +330,71 @@ def synth_episode(
         k = which[i]
         if i > 0 and k != which[i - 1]:
             q_from = joints[i - 1].copy()  # start the new reach from wherever the arm is
-        tau = min(max((t_frame - times[k]) / cfg.move_time_s, 0.0), 1.0) if k > 0 else 1.0
-        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5  # minimum-jerk profile
-        joints[i] = q_from + (q_goal[k] - q_from) * s
-    dist = np.hypot(places[:, 1], cfg.eye_height_m)
-    objects = [
-        SceneObject(
-            "target", float(a), -math.atan2(cfg.eye_height_m, r), math.atan2(cfg.target_radius_m, d)
-        )
-        for (a, r), d in zip(places, dist, strict=True)
-    ]
-    targets = np.array(
-        [(objects[k].azimuth, objects[k].elevation, objects[k].radius) for k in which]
-    )
-    table = EpisodeTable(ts, joints, np.full(n_frames, cfg.gripper), targets)
-    return table, objects, which
+        tau = min(max((t_frame - times[k]) / cfg.move_duration_s, 0.0), 1.0) if k > 0 else 1.0
+        joints[i] = q_from + (q_goal[k] - q_from) * _min_jerk(tau)
+    objects = _scene_objects(cfg, places, ["target"] * len(places))
+    drawn: Drawn = [(k,) for k in which.tolist()]
+    table = EpisodeTable(ts, joints, np.full(n_frames, cfg.gripper), _annotate(objects, drawn))
+    return table, objects, drawn
+
+
+def _pick_place_episode(
+    cfg: SynthConfig, arm: UR5e, rng: np.random.Generator, fps: float
+) -> tuple[EpisodeTable, list[SceneObject], Drawn]:
+    t_reach = rng.uniform(*cfg.start_hold_s)
+    for _ in range(20):  # redraw the rare unreachable pairs (deterministic given the seed)
+        places = _pick_and_place(cfg, rng)
+        q, ok = _reach(arm, cfg, places)
+        if ok.all():
+            break
+    else:
+        raise DatasetError(f"synth: IK found no hover pose for A and B at {places.tolist()}")
+    move, grasp = cfg.move_duration_s, cfg.grasp_s
+    t_close = t_reach + move  # above A: the gripper closes
+    t_carry = t_close + grasp  # A is in the gripper: carry it
+    t_open = t_carry + move  # above B: the gripper opens
+    ts = np.arange(max(2, round(cfg.seconds * fps))) / fps
+
+    def ramp(start: float, duration: float) -> np.ndarray:
+        return _min_jerk(np.clip((ts - start) / duration, 0.0, 1.0))
+
+    q_home = np.asarray(Q_HOME)
+    to_a, to_b = ramp(t_reach, move)[:, None], ramp(t_carry, move)[:, None]
+    joints = q_home + (q[0] - q_home) * to_a + (q[1] - q[0]) * to_b
+    closed = ramp(t_close, grasp)
+    gripper = closed - ramp(t_open, grasp)
+    objects = _scene_objects(cfg, places, ["pick", "place"])
+    drawn: Drawn = [(1,) if c == 1.0 else (0, 1) for c in closed.tolist()]
+    return EpisodeTable(ts, joints, gripper, _annotate(objects, drawn)), objects, drawn
+
+
+#: The sprite of each object name: the reach target and A are red discs, B a bucket.
+SPRITES = {"target": disc_sprite, "pick": disc_sprite, "place": bucket_sprite}
 
 
 def _episode_frames(
-    background: Background, objects: list[SceneObject], which: np.ndarray, offset: int
+    background: Background,
+    objects: list[SceneObject],
+    drawn: Drawn,
+    offset: int,
 ) -> Iterator[np.ndarray]:
-    sprite = disc_sprite()
-    static: dict[int, torch.Tensor] = {}
-    for i, k in enumerate(which.tolist()):
+    """(H, W, 3) uint8 frames: the background with each frame's objects pasted, its target
+    last (on top)."""
+    sprites = {name: make() for name, make in SPRITES.items()}
+
+    def paste(img: torch.Tensor, ks: tuple[int, ...]) -> torch.Tensor:
+        for k in reversed(ks):
+            img = paste_sprite(img, sprites[objects[k].name], objects[k])
+        return img
+
+    static: dict[tuple[int, ...], torch.Tensor] = {}
+    for i, ks in enumerate(drawn):
         if len(background.frames) == 1:
-            if k not in static:
-                static = {k: paste_sprite(background.frame(0), sprite, objects[k])}
-            img = static[k]
+            if ks not in static:
+                static = {ks: paste(background.frame(0), ks)}
+            img = static[ks]
         else:
-            img = paste_sprite(background.frame(offset + i), sprite, objects[k])
+            img = paste(background.frame(offset + i), ks)
         yield img.permute(1, 2, 0).numpy()
 
 
@@ -239,7 +405,7 @@ def write_synth_dataset(
     *,
     overwrite: bool = False,
 ) -> Path:
-    """Write a synthetic reaching dataset to ``out`` (atomically) and return its path."""
+    """Write a dataset of synthetic ``cfg.task`` demos to ``out`` (atomically); return its path."""
     cfg = config or SynthConfig()
     size = (cfg.width, cfg.width // 2)
     bg = Background(Path(background), size)
@@ -256,7 +422,7 @@ def write_synth_dataset(
         crf=cfg.crf,
     ) as writer:  # fmt: skip
         for _ in range(cfg.episodes):
-            table, objects, which = synth_episode(cfg, arm, rng, fps)
+            table, objects, drawn = synth_episode(cfg, arm, rng, fps)
             offset = int(rng.integers(0, max(1, len(bg.frames))))
-            writer.add_episode(table, frames=_episode_frames(bg, objects, which, offset))
+            writer.add_episode(table, frames=_episode_frames(bg, objects, drawn, offset))
     return Path(out)
