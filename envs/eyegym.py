@@ -58,7 +58,7 @@ from eyerl.data.lattice import (
     render_target_views,
     scene_targets,
 )
-from eyerl.data.objects import SceneObject, disc_sprite, load_objects, paste_sprite
+from eyerl.data.objects import SPRITES, SceneObject, load_objects, paste_sprite
 from eyerl.data.panoramas import PanoramaError, list_panoramas, load_panorama
 from eyerl.memory import reuse_freed_memory
 from eyerl.render import (
@@ -177,6 +177,9 @@ class EyeGymConfig:
             task's objects lie (the synthetic demos' disc: on the table, -51 to -40 deg).
         paste_azimuth_deg: pasted objects' centres lie within +- this azimuth (deg) of
             straight ahead (180, the default: anywhere; 90: the arm's 180-degree workspace).
+        sprites: the kinds of pasted object (:data:`eyerl.data.objects.SPRITES`), one drawn
+            uniformly per placement (default: the disc; ("disc", "bucket"): both objects of the
+            synthetic pick-and-place demos).
         pasted_per_panorama: how many sprite placements are baked per panorama (a pool drawn
             from at each reset; each costs one prepared texture in memory).
         paste_seed: None (the placements follow the env's seed), or the seed of the placements
@@ -202,6 +205,7 @@ class EyeGymConfig:
     sprite_radius_deg: tuple[float, float] = (4.0, 8.0)
     paste_elevation_deg: tuple[float, float] | None = None
     paste_azimuth_deg: float = 180.0
+    sprites: tuple[str, ...] = ("disc",)
     pasted_per_panorama: int = 4
     paste_seed: int | None = None
     demos: DemoModeConfig = field(default_factory=DemoModeConfig)
@@ -243,6 +247,11 @@ class EyeGymConfig:
             raise ValueError(
                 f"EyeGymConfig: paste_elevation_deg {band} must be (min, max) within the eye's "
                 f"elevation limits {self.dynamics.elevation_limits_deg}"
+            )
+        unknown = set(self.sprites) - set(SPRITES)
+        if not self.sprites or unknown:
+            raise ValueError(
+                f"EyeGymConfig: sprites must be among {sorted(SPRITES)}, got {self.sprites}"
             )
         if not 0 < self.paste_azimuth_deg <= 180:
             raise ValueError(
@@ -421,7 +430,7 @@ class EyeGym(EnvBase):
     def _object_textures(self, images: list[Tensor]) -> list[Tensor]:
         """One texture per annotated panorama; a pool of pasted-sprite variants for the rest."""
         cfg, out = self.config, []
-        sprite = disc_sprite()
+        sprites = [SPRITES[name]() for name in cfg.sprites]
         lo, hi = cfg.dynamics.elevation_limits_deg
         rng = self.rng if cfg.paste_seed is None else torch.Generator().manual_seed(cfg.paste_seed)
         for i, (path, image) in enumerate(zip(self.files, images, strict=True)):
@@ -444,7 +453,13 @@ class EyeGym(EnvBase):
                     el_min, el_max = (math.radians(x) for x in cfg.paste_elevation_deg)
                 az = math.radians(cfg.paste_azimuth_deg) * (2 * u[0] - 1)
                 obj = SceneObject("sprite", az, el_min + u[1] * (el_max - el_min), radius)
-                out.append(paste_sprite(image, sprite, obj))
+                # One more draw only with a choice: one-sprite runs keep their placements.
+                k = (
+                    0
+                    if len(sprites) == 1
+                    else int(torch.randint(len(sprites), (1,), generator=rng))
+                )
+                out.append(paste_sprite(image, sprites[k], obj))
                 self._objects.append([obj])
                 self._texture_panorama.append(i)
         return out

@@ -270,6 +270,7 @@ def object_search(cfg: ObjectSearchEval) -> dict[str, dict]:
     paste = {
         "paste_elevation_deg": None if band is None else tuple(band),
         "paste_azimuth_deg": float(run.get("paste_azimuth_deg", 180.0)),
+        "sprites": tuple(run.get("sprites", ("disc",))),
     }
     tables: dict[str, dict] = {}
     for set_name, files in sets.items():

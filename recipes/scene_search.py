@@ -104,6 +104,9 @@ class SearchConfig:
     within +-45); e.g. where a task's objects lie."""
     paste_azimuth_deg: float = 180.0
     """Object search: pasted objects lie within +- this azimuth (deg) of straight ahead."""
+    sprites: tuple[str, ...] = ("disc",)
+    """Object search: the kinds of pasted object, one drawn per placement ("disc", "bucket":
+    eyerl.data.objects.SPRITES)."""
     paste_seed: int | None = None
     """Seed of the pasted placements alone (None: the run's --seed): runs with other seeds
     then share the placements and their cached tables. Evaluation pastes with seeds 1000 on."""
@@ -275,6 +278,7 @@ def make_env(
         elevation_limits_deg=cfg.elevation_limits_deg, start_away_deg=cfg.start_away_deg,
         pasted_per_panorama=cfg.pasted_per_panorama, paste_seed=cfg.paste_seed,
         paste_elevation_deg=cfg.paste_elevation_deg, paste_azimuth_deg=cfg.paste_azimuth_deg,
+        sprites=cfg.sprites,
     )  # fmt: skip
     if tables is None:
         bb = fort.backbone

@@ -101,6 +101,11 @@ def bucket_sprite(size: int = 128) -> np.ndarray:
     return _ring_sprite(size, ((1.0, (245, 245, 245)), (0.8, (30, 90, 210)), (0.55, (15, 45, 120))))
 
 
+#: The synthetic objects by name: the reach target and the object picked ("disc"), the place
+#: it goes to ("bucket").
+SPRITES = {"disc": disc_sprite, "bucket": bucket_sprite}
+
+
 def paste_sprite(panorama: Tensor, sprite: np.ndarray, obj: SceneObject) -> Tensor:
     """Warp an RGBA sprite into a (3, H, W) uint8 panorama so it appears at ``obj``'s direction.
 

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from eyerl.data.demos import EpisodeTable
-from eyerl.data.objects import SceneObject, bucket_sprite, disc_sprite, paste_sprite
+from eyerl.data.objects import SPRITES, SceneObject, paste_sprite
 from eyerl.data.panoramas import PANORAMA_SUFFIXES, load_panorama
 from eyerl.data.stats import Parameterization
 from eyerl.data.video import DatasetError, iter_frames, probe_video
@@ -368,8 +368,9 @@ def _pick_place_episode(
     return EpisodeTable(ts, joints, gripper, _annotate(objects, drawn)), objects, drawn
 
 
-#: The sprite of each object name: the reach target and A are red discs, B a bucket.
-SPRITES = {"target": disc_sprite, "pick": disc_sprite, "place": bucket_sprite}
+#: The sprite (:data:`eyerl.data.objects.SPRITES`) of each object: the reach target and A are
+#: red discs, B a bucket.
+OBJECT_SPRITES = {"target": "disc", "pick": "disc", "place": "bucket"}
 
 
 def _episode_frames(
@@ -380,7 +381,7 @@ def _episode_frames(
 ) -> Iterator[np.ndarray]:
     """(H, W, 3) uint8 frames: the background with each frame's objects pasted, its target
     last (on top)."""
-    sprites = {name: make() for name, make in SPRITES.items()}
+    sprites = {name: SPRITES[kind]() for name, kind in OBJECT_SPRITES.items()}
 
     def paste(img: torch.Tensor, ks: tuple[int, ...]) -> torch.Tensor:
         for k in reversed(ks):

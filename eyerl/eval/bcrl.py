@@ -12,6 +12,13 @@ out (sampled eye actions, as in training) and scored on their non-paused steps:
   ``settle_steps`` consecutive steps (jumps it never settles after count as the time left in
   the episode); ``settled``: the share of jumps it settles after.
 
+Two-stage tasks (the synthetic ``pick_place`` demos: the target is A, the object to pick, until
+the gripper closes, then B, where it goes; see :mod:`eyerl.data.synth`) also get the metrics of
+each stage, suffixed ``_pick`` (before the target's first jump) and ``_place`` (after it):
+``target_in_view``, ``target_in_fovea`` and ``tool_error_m``; ``reached_place``: the share of
+episodes with a grasp whose gaze then reaches B (in view for ``settle_steps`` steps), and
+``grasp_to_place_s``: the mean time from the grasp to that, over those episodes.
+
 Methods: "policy" (the run's eye and hand), "random_eye" (the run's hand with uniformly random
 eye actions), and the baselines trained beside it in the run directory (RUN_DIR/fixed_gaze: a
 hand trained with the eye frozen at neutral; RUN_DIR/exo: the eye held on the workspace;
@@ -84,6 +91,9 @@ class BCRLEval:
     """Torch CPU threads (0: torch's default); one avoids oversubscription on shared CPUs."""
     video: Path | None = None
     """Also write an MP4 of the policy on one held-out episode here (FILE.mp4)."""
+    stages: bool | None = None
+    """Report the pick and place stages' metrics; None: if the run's synthetic task is
+    "pick_place"."""
 
     def __post_init__(self) -> None:
         check_positive(self, "episodes", "batch_size", "settle_steps")
@@ -100,6 +110,8 @@ class Rollouts:
     final_error: Tensor
     frechet: Tensor
     jumps: Tensor
+    stage: Tensor
+    """The target's jumps so far in the episode (pick_place: 0 before the grasp, 1 after)."""
 
 
 def load_run(path: str | Path) -> tuple[FoRT, dict[str, Any], PlaybackConfig]:
@@ -174,40 +186,66 @@ def _score(td: TensorDictBase, fort: FoRT, hand, reward) -> dict[str, Tensor]:
         "final_error": err.gather(-1, last.unsqueeze(-1)).squeeze(-1),
         "frechet": masked_path_distance(pred, demo, valid, "frechet"),
         "jumps": jumps & ~paused,
+        "stage": (jumps & ~paused).long().cumsum(-1),
     }
 
 
-def summarize(r: Rollouts, step_s: float, settle_steps: int = 3) -> dict[str, float]:
-    """The metrics of the module docstring from one method's rollouts."""
-    live = r.live
-    n = live.sum().clamp_min(1)
-
-    def mean(x: Tensor) -> float:
-        return float((x.double() * live).sum() / n)
-
-    times, settled = [], []
-    view = r.view.numpy()
-    for e, t in zip(*np.nonzero(r.jumps.numpy()), strict=True):
-        run = 0
+def _settling(
+    view: np.ndarray, jumps: np.ndarray, settle_steps: int
+) -> list[tuple[int, int | None]]:
+    """For every jump of [E, T] ``jumps``: (its step, the steps until the target is in view for
+    ``settle_steps`` consecutive steps, or None if it never is)."""
+    out: list[tuple[int, int | None]] = []
+    for e, t in zip(*np.nonzero(jumps), strict=True):
+        run, steps = 0, None
         for s in range(t, view.shape[1]):
             run = run + 1 if view[e, s] else 0
             if run >= settle_steps:
-                times.append((s - settle_steps + 1 - t) * step_s)
-                settled.append(1.0)
+                steps = s - settle_steps + 1 - t
                 break
-        else:
-            times.append((view.shape[1] - t) * step_s)
-            settled.append(0.0)
-    return {
+        out.append((int(t), steps))
+    return out
+
+
+def summarize(
+    r: Rollouts, step_s: float, settle_steps: int = 3, stages: bool = False
+) -> dict[str, float]:
+    """The metrics of the module docstring from one method's rollouts (``stages``: also the
+    pick and place stages')."""
+
+    def mean(x: Tensor, where: Tensor = r.live) -> float:
+        return float((x.double() * where).sum() / where.sum().clamp_min(1))
+
+    def average(values: list[float]) -> float:
+        return float(np.mean(values)) if values else float("nan")
+
+    view = r.view.numpy()
+    settling = _settling(view, r.jumps.numpy(), settle_steps)
+    table = {
         "target_in_view": mean(r.view),
         "target_in_fovea": mean(r.fovea),
         "tool_error_m": mean(r.tool_error),
         "final_tool_error_m": mean(r.final_error),
         "frechet_m": mean(r.frechet),
-        "settling_time_s": float(np.mean(times)) if times else float("nan"),
-        "settled": float(np.mean(settled)) if settled else float("nan"),
-        "steps": float(live.sum()),
+        # Jumps it never settles after count as the time left in the episode.
+        "settling_time_s": average(
+            [(view.shape[1] - t if s is None else s) * step_s for t, s in settling]
+        ),
+        "settled": average([float(s is not None) for _, s in settling]),
+        "steps": float(r.live.sum()),
     }
+    if stages:
+        for name, where in (("pick", r.stage == 0), ("place", r.stage >= 1)):
+            live = r.live & where
+            table[f"target_in_view_{name}"] = mean(r.view, live)
+            table[f"target_in_fovea_{name}"] = mean(r.fovea, live)
+            table[f"tool_error_m_{name}"] = mean(r.tool_error, live)
+        first = r.jumps & (r.stage == 1)  # the grasp: the target's first jump
+        grasps = _settling(view, first.numpy(), settle_steps)
+        reached = [s * step_s for _, s in grasps if s is not None]
+        table["reached_place"] = average([float(s is not None) for _, s in grasps])
+        table["grasp_to_place_s"] = average(reached)
+    return table
 
 
 def evaluate_bcrl(cfg: BCRLEval) -> dict[str, dict[str, float]]:
@@ -216,6 +254,9 @@ def evaluate_bcrl(cfg: BCRLEval) -> dict[str, dict[str, float]]:
     fort, run, playback = load_run(cfg.checkpoint)
     ds = DemoDataset.open(cfg.data)
     step_s = playback.speedup / ds.meta.fps
+    stages = cfg.stages
+    if stages is None:
+        stages = (run.get("synth") or {}).get("task") == "pick_place"
     methods: dict[str, tuple[FoRT, dict[str, Any], PlaybackConfig, str]] = {
         "policy": (fort, run, playback, "policy"),
         "random_eye": (fort, run, playback, "random"),
@@ -232,7 +273,8 @@ def evaluate_bcrl(cfg: BCRLEval) -> dict[str, dict[str, float]]:
             m_play, episode_steps=playback.episode_steps, paused_steps=playback.paused_steps,
             speedup=playback.speedup,
         )  # fmt: skip
-        table[name] = summarize(rollout(m_fort, m_run, m_play, cfg, eye), step_s, cfg.settle_steps)
+        rollouts = rollout(m_fort, m_run, m_play, cfg, eye)
+        table[name] = summarize(rollouts, step_s, cfg.settle_steps, stages)
         sources[name] = str(latest(run_dir if name in ("policy", "random_eye") else run_dir / name))
     if "fixed_gaze" in table:
         ratio = table["policy"]["tool_error_m"] / max(table["fixed_gaze"]["tool_error_m"], 1e-12)

@@ -129,3 +129,36 @@ def test_objects_are_pasted_inside_the_band_where_the_task_puts_them(panoramas_d
         placements(paste_elevation_deg=(-80.0, -35.0))  # below the eye's -60 deg limit
     with pytest.raises(ValueError, match="paste_azimuth_deg"):
         placements(paste_azimuth_deg=0.0)
+
+
+def test_pasted_objects_are_drawn_from_the_sprites_asked_for(panoramas_dir):
+    """sprites ("disc", "bucket"): both kinds are pasted (red or blue at the object's centre);
+    by default only the disc."""
+
+    def env_of(**kw):
+        return make_search_env(
+            [panoramas_dir / "jordan_pond_4096x2048.jpg"], batch_size=2, task="object_search",
+            panorama_width=512, pasted_per_panorama=12, paste_seed=3, sprite_radius_deg=(8.0, 8.0),
+            pyramid=FovealPyramid(levels=2, resolution=32, fovea_px=480.0), **kw,
+        ).base_env  # fmt: skip
+
+    def centre_colours(env) -> list[str]:
+        """Red or blue at each pasted object's centre, from the env's pasting re-run (its
+        placements have their own seed, so they come out the same)."""
+        env._objects.clear()
+        env._texture_panorama.clear()
+        image = load_panorama(panoramas_dir / "jordan_pond_4096x2048.jpg", size=(512, 256))
+        out = []
+        for texture, (obj,) in zip(env._object_textures([image]), env._objects, strict=True):
+            _, h, w = texture.shape
+            u = int((0.5 - obj.azimuth / (2 * math.pi)) * w) % w
+            v = int((0.5 - obj.elevation / math.pi) * h)
+            r, _, b = texture[:, v, u].tolist()
+            out.append("red" if r > b else "blue")
+        return out
+
+    one, both = env_of(), env_of(sprites=("disc", "bucket"))
+    assert set(centre_colours(one)) == {"red"}
+    assert set(centre_colours(both)) == {"red", "blue"}
+    with pytest.raises(ValueError, match="sprites"):
+        env_of(sprites=("towel",))
