@@ -64,5 +64,12 @@ PRESETS["bcrl-task"] = dataclasses.replace(
     panorama_width=512,
 )  # fmt: skip
 
+# The AVP stage of the pick-and-place BC-RL (bcrl_train.py --preset cpu-pick-place): both of
+# the task's objects, the disc to pick and the bucket it goes to, pasted on the table anywhere
+# in the 210-degree workspace (one kind per placement).
+PRESETS["pick-place-task"] = dataclasses.replace(
+    PRESETS["bcrl-task"], sprites=("disc", "bucket"), paste_azimuth_deg=105.0
+)
+
 if __name__ == "__main__":
     run_cli(lambda: main(preset_cli(PRESETS, default="cpu-demo")))

@@ -9,6 +9,7 @@ Usage:
     python recipes/bcrl_train.py --preset smoke --out runs/bcrl_smoke
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl          # + fixed-gaze baseline
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl --resume
+    python recipes/bcrl_train.py --preset cpu-pick-place --init runs/avp_pp --out runs/pp
     python recipes/bcrl_train.py --preset paper --data DEMOS --init runs/avp --out runs/bcrl
     python recipes/bcrl_train.py --preset smoke --data lerobot:LEROBOT_DIR --out runs/bcrl_lr
     torchrun --nproc_per_node 2 recipes/bcrl_train.py --preset smoke --out runs/bcrl_ddp
@@ -149,12 +150,16 @@ class BCRLConfig:
     epochs of 2-episode minibatches); gamma 0.9, as looking at the target pays within about a
     second (the hand's next chunks), and a shorter horizon cuts the variance the demo's phase
     adds."""
-    bc: BCConfig = BCConfig(epochs=2, minibatch_frames=2080, replay_batches=2)
-    """cpu-demo: flat minibatches of one batch's size (the hand is memoryless too), and the hand
-    also trains on the last 2 batches: while the eye still wanders, the few steps with the
-    target in view are too few for the hand to learn to read it from one batch, and a hand
-    that never sees the target does worse when it appears, which teaches the eye to look away
-    (before the fast path: the last 8 batches, when frames cost 6x more)."""
+    bc: BCConfig = BCConfig(epochs=2, minibatch_frames=260, replay_batches=2, lr=2e-3)
+    """cpu-demo: flat minibatches of 260 steps a process (the hand is memoryless too), lr 2e-3,
+    and the hand also trains on the last 2 batches: while the eye still wanders, the few steps
+    with the target in view are too few for the hand to learn to read it from one batch, and a
+    hand that never sees the target does worse when it appears, which teaches the eye to look
+    away (before the fast path: the last 8 batches, when frames cost 6x more). The hand is
+    limited by its optimiser steps, not by its frames: on the same rollouts of an oracle eye
+    (docs/bcrl.md), one-batch minibatches (2080 steps) at lr 1e-3 left a hand no better than
+    holding still, 8x more, smaller steps (260) cut its tool error 0.069 -> 0.044 m, and lr
+    2e-3 to 0.038 m, for 1.2x the update time."""
     baselines: tuple[Baseline, ...] = ()
     """Baselines trained after the policy, each into RUN_DIR/<name>."""
     checkpoint_every: int = 5
@@ -199,6 +204,17 @@ PRESETS: dict[str, BCRLConfig] = {
     "cpu-demo": dataclasses.replace(
         _BASE, baselines=("fixed_gaze",), init=avp_eye(), eye_warmup=EYE_WARMUP,
         ppo=dataclasses.replace(_BASE.ppo, entropy_coeff=0.001, critic_coeff=0.01),
+    ),
+    # The two-object task: reach the disc A, grasp it, carry it to the bucket B (both anywhere
+    # in +-105 deg, often outside the first view); the target is A, then B from the grasp on.
+    # 7 s demos hold the whole task (at most 6.5 s), so every 100-step clip holds the grasp.
+    "cpu-pick-place": dataclasses.replace(
+        _BASE, baselines=("fixed_gaze",), eye_warmup=EYE_WARMUP,
+        ppo=dataclasses.replace(_BASE.ppo, entropy_coeff=0.001, critic_coeff=0.01),
+        synth=SynthConfig(
+            task="pick_place", episodes=64, seconds=7.0, fps=15.0, width=512, chunk_length=15,
+            crf=0, placement_bins=(8, 1),
+        ),
     ),
     "paper": dataclasses.replace(
         _BASE, model="paper", iterations=3400, device="cuda", threads=0,

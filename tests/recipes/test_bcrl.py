@@ -217,3 +217,40 @@ def test_bcrl_smoke_checkpoint_drives_eye_and_arm_on_fakes(tmp_path, monkeypatch
     for motor in (1, 2):
         last_velocity = sim.received(motor, CommandKind.VELOCITY)[-1].time
         assert sim.received(motor, CommandKind.STOP, since=last_velocity)
+
+
+def test_pick_place_runs_and_reports_its_stages(tmp_path):
+    """BC-RL on pick_place demos (the smoke model and budget): the evaluation splits the
+    metrics at the grasp, and a scripted oracle eye that tracks the stage's object reaches B
+    after every grasp. The 3 s demos end 0.5 s after their timeline, so each 38-step clip
+    holds its grasp (at 1.3-1.4 s)."""
+    bt = load("bcrl_train")
+    synth = dataclasses.replace(
+        bt.PRESETS["cpu-pick-place"].synth, episodes=2, seconds=3.0, width=256, chunk_length=6,
+        start_hold_s=(0.2, 0.3), move_time_s=0.8, grasp_s=0.3,
+    )  # fmt: skip
+    playback = dataclasses.replace(bt.PRESETS["smoke"].playback, episode_steps=40, paused_steps=2)
+    smoke = dataclasses.replace(
+        bt.PRESETS["smoke"], synth=synth, playback=playback, out=tmp_path / "run",
+        baselines=("oracle",),
+    )  # fmt: skip
+    bt.main(smoke)
+    assert (
+        json.loads((tmp_path / "run" / "config.json").read_text())["synth"]["task"] == "pick_place"
+    )
+    ev = load("evaluate")
+    out = tmp_path / "eval"
+    argv = [
+        "bcrl",
+        "--checkpoint",
+        str(tmp_path / "run"),
+        "--data",
+        str(tmp_path / "run" / "data" / "train"),
+    ]
+    assert ev.main([*argv, "--out", str(out), "--episodes", "2", "--batch-size", "2"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    oracle, policy = results["oracle"], results["policy"]
+    for row in (oracle, policy):
+        assert {"target_in_view_pick", "target_in_view_place", "tool_error_m_place"} <= set(row)
+    assert oracle["reached_place"] == 1.0 and oracle["grasp_to_place_s"] < 0.5
+    assert oracle["target_in_view_pick"] > 0.9 and oracle["target_in_view_place"] > 0.9
