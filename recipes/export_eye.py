@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import tyro
 
@@ -48,7 +49,7 @@ def main(cfg: ExportConfig) -> Path:
     fort, run = load_fort(cfg.checkpoint)
     # Names, not this machine's paths: the file is meant to travel.
     source = Path(checkpoint_name(cfg.checkpoint))
-    run = {**run, "out": Path(str(run.get("out", ""))).name}
+    run = {key: _names(value) for key, value in run.items()}
     if results is not None:
         meta = results.get("meta", {})
         results = {**results, "meta": {k: v for k, v in meta.items() if k in ("protocol", "seeds")}}
@@ -58,6 +59,15 @@ def main(cfg: ExportConfig) -> Path:
     )  # fmt: skip
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) and {out.with_suffix('.json')}")
     return out
+
+
+def _names(value: Any) -> Any:
+    """A run config's value with every absolute path (alone or in a list) cut to its name."""
+    if isinstance(value, str) and Path(value).is_absolute():
+        return Path(value).name
+    if isinstance(value, list):
+        return [_names(v) for v in value]
+    return value
 
 
 if __name__ == "__main__":

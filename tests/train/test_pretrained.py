@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -18,12 +19,14 @@ from eyerl.train.loading import checkpoint_name, load_fort
 from eyerl.train.pretrained import (
     PRETRAINED,
     EyeFileError,
+    avp_eye,
     export_eye,
     load_eye,
     pretrained_eye,
     read_eye_meta,
 )
 from eyerl.train.tables import search_lattice, table_builder
+from tests.recipes.test_scene_search import load
 
 RUN = {"recipe": "scene_search", "model": "tiny-search", "action_set": "paper"}
 
@@ -127,7 +130,6 @@ def test_the_shipped_avp_eye_keeps_the_task_target_in_view_in_bcrl(tmp_path):
 
     from eyerl.data import SynthConfig, assets_dir, write_synth_dataset
     from eyerl.train.bcrl import PlaybackConfig, bcrl_eye, make_bcrl_env, target_visibility
-    from eyerl.train.pretrained import avp_eye
 
     path = avp_eye()
     assert path.stat().st_size + path.with_suffix(".json").stat().st_size <= 5_000_000
@@ -150,3 +152,25 @@ def test_the_shipped_avp_eye_keeps_the_task_target_in_view_in_bcrl(tmp_path):
         live = ~td["next", "paused"].squeeze(-1)
         shares[name] = float(view[live].float().mean())
     assert shares["avp"] > 0.6 and shares["avp"] > 2 * shares["random"], shares
+
+
+def test_shipped_and_exported_eye_files_name_no_path_of_the_training_machine():
+    """The eye JSONs travel with the package: the run's paths (its panoramas, its out) are
+    names, whatever machine trained it; recipes/export_eye.py cuts them on export."""
+
+    def absolute(value) -> list[str]:
+        if isinstance(value, str):
+            return [value] if Path(value).is_absolute() else []
+        if isinstance(value, list):
+            return [p for v in value for p in absolute(v)]
+        if isinstance(value, dict):
+            return [p for v in value.values() for p in absolute(v)]
+        return []
+
+    for eye in (pretrained_eye(), avp_eye()):
+        assert absolute(json.loads(eye.with_suffix(".json").read_text())) == []
+    export = load("export_eye")
+    run = {"panoramas": ["/data/a.jpg", "b.jpg"], "out": "/runs/avp", "model": "cpu-bcrl"}
+    assert {k: export._names(v) for k, v in run.items()} == {
+        "panoramas": ["a.jpg", "b.jpg"], "out": "avp", "model": "cpu-bcrl",
+    }  # fmt: skip
