@@ -18,7 +18,6 @@ its last line, a JSON object with the figures.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import sys
 import tempfile
@@ -42,7 +41,9 @@ from eyerl.train.bcrl import (
     make_bcrl_env,
 )
 
-RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "bcrl_train.py"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bcrl import _recipe  # benchmarks/bcrl.py's loader of recipes/bcrl_train.py
+
 #: name -> the BC settings (over the preset's): before the change, and the steps it took.
 SETTINGS = {
     "2080 steps, lr 1e-3": BCConfig(epochs=2, minibatch_frames=2080, replay_batches=2),
@@ -66,15 +67,6 @@ class Config:
     validation_batches: int = 2
     out: Path | None = None
     """Where the demos go (default: a temporary folder)."""
-
-
-def load_recipe():
-    spec = importlib.util.spec_from_file_location("bcrl_recipe", RECIPE)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["bcrl_recipe"] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def rollouts(cfg, env, eye: str, n: int) -> list[TensorDictBase]:
@@ -114,7 +106,7 @@ def tool_error(hand, env, batches: list[TensorDictBase], hold: bool = False) -> 
 
 def main(cfg: Config) -> dict:
     torch.set_num_threads(1)
-    bt = load_recipe()
+    bt = _recipe()  # recipes/bcrl_train.py, loaded as benchmarks/bcrl.py does
     with tempfile.TemporaryDirectory() as tmp:
         root = cfg.out or Path(tmp)
         run = dataclasses.replace(
