@@ -9,7 +9,7 @@ Usage:
     python recipes/bcrl_train.py --preset smoke --out runs/bcrl_smoke
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl          # + fixed-gaze baseline
     python recipes/bcrl_train.py --preset cpu-demo --out runs/bcrl --resume
-    python recipes/bcrl_train.py --preset cpu-pick-place --init runs/avp_pp --out runs/pp
+    python recipes/bcrl_train.py --preset cpu-pick-place --out runs/pp     # two objects, shipped AVP eye
     python recipes/bcrl_train.py --preset paper --data DEMOS --init runs/avp --out runs/bcrl
     python recipes/bcrl_train.py --preset smoke --data lerobot:LEROBOT_DIR --out runs/bcrl_lr
     torchrun --nproc_per_node 2 recipes/bcrl_train.py --preset smoke --out runs/bcrl_ddp
@@ -81,7 +81,7 @@ from eyerl.train.preflight import (
     check_weights,
     with_backbone_weights,
 )
-from eyerl.train.pretrained import avp_eye
+from eyerl.train.pretrained import avp_eye, avp_pick_place_eye
 from eyerl.train.rundir import owns_run_dir, write_run_config
 from eyerl.train.tables import quiet_torchrl
 
@@ -103,11 +103,16 @@ class BCRLConfig:
     background: Path = assets_dir() / "jordan_pond_4096x2048.jpg"
     """Panorama (or 360 video) the synthetic demos are played on."""
     synth: SynthConfig = SynthConfig(
-        episodes=64, seconds=10.0, fps=15.0, width=512, chunk_length=15, crf=0,
+        episodes=256, seconds=10.0, fps=15.0, width=512, chunk_length=15, crf=0,
         placement_bins=(12, 3),
     )  # fmt: skip
     """Synthetic demos (cpu-demo: lossless videos, so repeated frames hit the feature cache; 36
-    target places, revisited by the held-out seeds as in a robot's own workspace)."""
+    target places, revisited by the held-out seeds as in a robot's own workspace). 256
+    episodes, not 64: with 64 (about 200 target jumps over 36 places) the memoryless eye learnt
+    where the training demos' target went next (it reads the arm's pose), settling after a
+    jump in 0.23 s on training demos and 0.97 s on held-out ones (in view 0.88 vs 0.69, seed
+    0); with 256, 0.37 s and 0.82 on the held-out demos. The frames are the same 36, so the
+    tables, and a step's cost, do not change; writing them takes 1.5-3 min once."""
     eval_sets: bool = True
     """With synthetic data, also write RUN_DIR/data/heldout and RUN_DIR/data/unseen_background."""
     eye: EyeKind = "policy"
@@ -209,7 +214,7 @@ PRESETS: dict[str, BCRLConfig] = {
     # in +-105 deg, often outside the first view); the target is A, then B from the grasp on.
     # 7 s demos hold the whole task (at most 6.5 s), so every 100-step clip holds the grasp.
     "cpu-pick-place": dataclasses.replace(
-        _BASE, baselines=("fixed_gaze",), eye_warmup=EYE_WARMUP,
+        _BASE, baselines=("fixed_gaze",), init=avp_pick_place_eye(), eye_warmup=EYE_WARMUP,
         ppo=dataclasses.replace(_BASE.ppo, entropy_coeff=0.001, critic_coeff=0.01),
         synth=SynthConfig(
             task="pick_place", episodes=64, seconds=7.0, fps=15.0, width=512, chunk_length=15,

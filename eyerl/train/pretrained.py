@@ -53,6 +53,14 @@ def avp_eye() -> Path:
     return pretrained_eye().with_name("avp_eye.pt")
 
 
+def avp_pick_place_eye() -> Path:
+    """The shipped AVP eye for the two-object task (``eyerl/assets/pretrained/
+    avp_pick_place_eye.pt``): as :func:`avp_eye`, trained on both of the task's objects, the
+    disc and the bucket, anywhere in +-105 deg (the AVP preset "pick-place-task"); BC-RL's
+    cpu-pick-place starts from it (docs/bcrl.md is its model card)."""
+    return pretrained_eye().with_name("avp_pick_place_eye.pt")
+
+
 def is_eye_file(path: str | Path) -> bool:
     """True for the name "pretrained" or a ``.pt`` file with its ``.json`` beside it."""
     p = Path(path)

@@ -20,6 +20,7 @@ from eyerl.train.pretrained import (
     PRETRAINED,
     EyeFileError,
     avp_eye,
+    avp_pick_place_eye,
     export_eye,
     load_eye,
     pretrained_eye,
@@ -122,22 +123,25 @@ def test_eyerl_view_runs_the_shipped_eye_in_search_mode_unless_told_otherwise(tm
     assert ViewCommand(data=tmp_path).config().checkpoint is None  # demo mode needs a hand
 
 
-def test_the_shipped_avp_eye_keeps_the_task_target_in_view_in_bcrl(tmp_path):
-    """The AVP eye in the package (docs/bcrl.md), which cpu-demo BC-RL starts from: small, and
-    in BC-RL's env on new synthetic reach demos (unseen seed) it keeps the disc in view on most
-    steps, several times as often as a random eye (there: 0.9 vs 0.23 on the held-out set)."""
+@pytest.mark.parametrize("task", ["reach", "pick_place"])
+def test_the_shipped_avp_eyes_keep_the_task_target_in_view_in_bcrl(tmp_path, task):
+    """The AVP eyes in the package (docs/bcrl.md), which cpu-demo and cpu-pick-place BC-RL
+    start from: small, and in BC-RL's env on new synthetic demos of their task (unseen seed)
+    they keep the target (pick_place: the stage's object) in view on most steps, several times
+    as often as a random eye (on the held-out sets: 0.9 vs 0.23; pick_place 0.84 vs 0.19 after
+    BC-RL)."""
     from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
 
     from eyerl.data import SynthConfig, assets_dir, write_synth_dataset
     from eyerl.train.bcrl import PlaybackConfig, bcrl_eye, make_bcrl_env, target_visibility
 
-    path = avp_eye()
+    path = avp_eye() if task == "reach" else avp_pick_place_eye()
     assert path.stat().st_size + path.with_suffix(".json").stat().st_size <= 5_000_000
     fort, run = load_fort(path)
     assert run["model"] == "cpu-bcrl" and not run["read_target"]
     synth = SynthConfig(
-        episodes=3, seed=4321, seconds=10.0, fps=15.0, width=512, chunk_length=15, crf=0,
-        placement_bins=(12, 3),
+        task=task, episodes=3, seed=4321, seconds=10.0 if task == "reach" else 7.0, fps=15.0,
+        width=512, chunk_length=15, crf=0, placement_bins=(12, 3) if task == "reach" else (8, 1),
     )  # fmt: skip
     data = write_synth_dataset(assets_dir() / "jordan_pond_4096x2048.jpg", tmp_path / "d", synth)
     pb = PlaybackConfig(speedup=1.0, frames="distinct", features="lattice")
@@ -167,7 +171,7 @@ def test_shipped_and_exported_eye_files_name_no_path_of_the_training_machine():
             return [p for v in value.values() for p in absolute(v)]
         return []
 
-    for eye in (pretrained_eye(), avp_eye()):
+    for eye in (pretrained_eye(), avp_eye(), avp_pick_place_eye()):
         assert absolute(json.loads(eye.with_suffix(".json").read_text())) == []
     export = load("export_eye")
     run = {"panoramas": ["/data/a.jpg", "b.jpg"], "out": "/runs/avp", "model": "cpu-bcrl"}
