@@ -32,6 +32,7 @@ from tensordict import TensorDictBase
 from eyerl.data import write_synth_dataset
 from eyerl.data.lerobot_demos import open_demos
 from eyerl.envs import ACTION_SETS
+from eyerl.eval.bcrl import score_steps
 from eyerl.train.bcrl import (
     BCConfig,
     HandLearner,
@@ -81,27 +82,26 @@ def rollouts(cfg, env, eye: str, n: int) -> list[TensorDictBase]:
         ]
 
 
-def tool_error(hand, env, batches: list[TensorDictBase], hold: bool = False) -> float:
-    """Mean tool error (m) over the batches' live steps; ``hold``: the current pose repeated."""
-    paths = hand_reward_of(env).paths
-    errors = []
+class HoldStill:
+    """A scripted hand: the current pose repeated over the whole chunk."""
+
+    def __init__(self, codec) -> None:
+        self.codec = codec
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        q = td["demo_joints"]
+        k = td["demo_chunk"].shape[-2]
+        td["hand_chunk"] = self.codec.encode(q.unsqueeze(-2).expand(*q.shape[:-1], k, -1), q)
+        return td
+
+
+def tool_error(fort, hand, env, batches: list[TensorDictBase]) -> float:
+    """Mean tool error (m) of ``hand`` over the batches' live steps, scored as
+    ``evaluate.py bcrl`` scores them (:func:`eyerl.eval.bcrl.score_steps`)."""
+    reward = hand_reward_of(env)
     with torch.no_grad():
-        for td in batches:
-            if hold:
-                q = td["demo_joints"]
-                k = td["demo_chunk"].shape[-2]
-                chunk = paths.codec.encode(q.unsqueeze(-2).expand(*q.shape[:-1], k, -1), q)
-            else:
-                chunk = hand(td.copy())["hand_chunk"]
-            valid, joints = td["demo_chunk_valid"], td["demo_joints"]
-            both = paths(
-                torch.stack((chunk.float(), td["demo_chunk"])), joints.expand(2, *joints.shape)
-            )
-            err = (both[0] - both[1]).norm(dim=-1)
-            n = valid.sum(-1)
-            live = ~td["paused"].squeeze(-1) & (n > 0)
-            errors.append(((err * valid).sum(-1) / n.clamp_min(1))[live])
-    return float(torch.cat(errors).mean())
+        scores = [score_steps(td, fort, hand, reward) for td in batches]
+    return float(torch.cat([s["tool_error"][s["live"]] for s in scores]).mean())
 
 
 def main(cfg: Config) -> dict:
@@ -130,7 +130,8 @@ def main(cfg: Config) -> dict:
         train_env, val_env = env_of(train, 0), env_of(val, 7)
         data = rollouts(run, train_env, cfg.eye, cfg.batches)
         check = rollouts(run, val_env, cfg.eye, cfg.validation_batches)
-        results = {"hold still": {"tool_error_m": tool_error(None, val_env, check, hold=True)}}
+        hold = HoldStill(hand_reward_of(val_env).paths.codec)
+        results = {"hold still": {"tool_error_m": tool_error(fort, hold, val_env, check)}}
         print(f"{'setting':32s} tool error (m)   s")
         print(f"{'hold still':32s} {results['hold still']['tool_error_m']:.4f}")
         for name, bc in SETTINGS.items():
@@ -144,7 +145,7 @@ def main(cfg: Config) -> dict:
                 learner.update(data[i % len(data)])
             seconds = time.perf_counter() - t0
             hand_fort.eval()
-            error = tool_error(bcrl_hand(hand_fort, val_env), val_env, check)
+            error = tool_error(hand_fort, bcrl_hand(hand_fort, val_env), val_env, check)
             results[name] = {"tool_error_m": error, "update_s": seconds}
             print(f"{name:32s} {error:.4f}          {seconds:.0f}", flush=True)
         val_env.close()

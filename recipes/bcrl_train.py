@@ -196,6 +196,10 @@ class BCRLConfig:
 #: the eye's trunk, and at 0.5 its large early errors reshaped the trunk the actor reads).
 EYE_WARMUP = 40
 _BASE = BCRLConfig()
+_CPU_DEMO = dataclasses.replace(
+    _BASE, baselines=("fixed_gaze",), init=avp_eye(), eye_warmup=EYE_WARMUP,
+    ppo=dataclasses.replace(_BASE.ppo, entropy_coeff=0.001, critic_coeff=0.01),
+)  # fmt: skip
 PRESETS: dict[str, BCRLConfig] = {
     "smoke": dataclasses.replace(
         _BASE, model="tiny", batch_size=2, iterations=2, checkpoint_every=1, eval_sets=False,
@@ -206,16 +210,13 @@ PRESETS: dict[str, BCRLConfig] = {
         ppo=PPOConfig(entropy_coeff=0.01, lr=5e-4, epochs=1, minibatch_episodes=1),
         bc=BCConfig(epochs=1, minibatch_episodes=1), baselines=("fixed_gaze",),
     ),
-    "cpu-demo": dataclasses.replace(
-        _BASE, baselines=("fixed_gaze",), init=avp_eye(), eye_warmup=EYE_WARMUP,
-        ppo=dataclasses.replace(_BASE.ppo, entropy_coeff=0.001, critic_coeff=0.01),
-    ),
+    "cpu-demo": _CPU_DEMO,
     # The two-object task: reach the disc A, grasp it, carry it to the bucket B (both anywhere
     # in +-105 deg, often outside the first view); the target is A, then B from the grasp on.
     # 7 s demos hold the whole task (at most 6.5 s), so every 100-step clip holds the grasp.
+    # Otherwise cpu-demo, from the pick-and-place AVP eye.
     "cpu-pick-place": dataclasses.replace(
-        _BASE, baselines=("fixed_gaze",), init=avp_pick_place_eye(), eye_warmup=EYE_WARMUP,
-        ppo=dataclasses.replace(_BASE.ppo, entropy_coeff=0.001, critic_coeff=0.01),
+        _CPU_DEMO, init=avp_pick_place_eye(),
         synth=SynthConfig(
             task="pick_place", episodes=64, seconds=7.0, fps=15.0, width=512, chunk_length=15,
             crf=0, placement_bins=(8, 1),

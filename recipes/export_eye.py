@@ -49,7 +49,10 @@ def main(cfg: ExportConfig) -> Path:
     fort, run = load_fort(cfg.checkpoint)
     # Names, not this machine's paths: the file is meant to travel.
     source = Path(checkpoint_name(cfg.checkpoint))
-    run = {key: _names(value) for key, value in run.items()}
+    run = {
+        **{key: _names(value) for key, value in run.items()},
+        "out": Path(str(run.get("out", ""))).name,
+    }
     if results is not None:
         meta = results.get("meta", {})
         results = {**results, "meta": {k: v for k, v in meta.items() if k in ("protocol", "seeds")}}

@@ -110,8 +110,6 @@ class Rollouts:
     final_error: Tensor
     frechet: Tensor
     jumps: Tensor
-    stage: Tensor
-    """The target's jumps so far in the episode (pick_place: 0 before the grasp, 1 after)."""
 
 
 def load_run(path: str | Path) -> tuple[FoRT, dict[str, Any], PlaybackConfig]:
@@ -158,13 +156,15 @@ def rollout(
             td = env.rollout(
                 playback.episode_steps, policy, break_when_any_done=False, auto_reset=True
             )
-            records.append(_score(td, fort, hand, reward))
+            records.append(score_steps(td, fort, hand, reward))
     env.close()
     return Rollouts(**{k: torch.cat([r[k] for r in records]) for k in records[0]})
 
 
-def _score(td: TensorDictBase, fort: FoRT, hand, reward) -> dict[str, Tensor]:
-    """Per-step scores of one [B, T] rollout, on the observations the actions were taken from."""
+def score_steps(td: TensorDictBase, fort: FoRT, hand, reward) -> dict[str, Tensor]:
+    """Per-step scores of one [B, T] rollout, on the observations the actions were taken from
+    (the fields of :class:`Rollouts`); ``hand`` writes "hand_chunk", ``reward`` is the env's
+    :class:`eyerl.rewards.HandReward` (its tool paths)."""
     chunk = hand(td.copy())["hand_chunk"]
     valid = td["demo_chunk_valid"]
     joints = td["demo_joints"]
@@ -186,7 +186,6 @@ def _score(td: TensorDictBase, fort: FoRT, hand, reward) -> dict[str, Tensor]:
         "final_error": err.gather(-1, last.unsqueeze(-1)).squeeze(-1),
         "frechet": masked_path_distance(pred, demo, valid, "frechet"),
         "jumps": jumps & ~paused,
-        "stage": (jumps & ~paused).long().cumsum(-1),
     }
 
 
@@ -235,12 +234,13 @@ def summarize(
         "steps": float(r.live.sum()),
     }
     if stages:
-        for name, where in (("pick", r.stage == 0), ("place", r.stage >= 1)):
+        stage = r.jumps.long().cumsum(-1)  # the target's jumps so far: 0 before the grasp
+        for name, where in (("pick", stage == 0), ("place", stage >= 1)):
             live = r.live & where
             table[f"target_in_view_{name}"] = mean(r.view, live)
             table[f"target_in_fovea_{name}"] = mean(r.fovea, live)
             table[f"tool_error_m_{name}"] = mean(r.tool_error, live)
-        first = r.jumps & (r.stage == 1)  # the grasp: the target's first jump
+        first = r.jumps & (stage == 1)  # the grasp: the target's first jump
         grasps = _settling(view, first.numpy(), settle_steps)
         reached = [s * step_s for _, s in grasps if s is not None]
         table["reached_place"] = average([float(s is not None) for _, s in grasps])

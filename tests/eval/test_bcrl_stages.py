@@ -23,7 +23,7 @@ def rollouts(view: list[list[int]], jump_at: list[int | None], error: float = 0.
     zeros = torch.zeros(v.shape, dtype=torch.float64)
     return Rollouts(
         view=v, fovea=v & (stage == 0), live=torch.ones_like(v), tool_error=err,
-        final_error=err, frechet=zeros, jumps=jumps, stage=stage,
+        final_error=err, frechet=zeros, jumps=jumps,
     )  # fmt: skip
 
 
