@@ -2,7 +2,7 @@
 eye, fixed gaze, the exo view and an oracle eye, over training seeds, on held-out episodes.
 
 Usage:
-    python recipes/bcrl_ablation.py --out runs/ablation                  # 3 seeds, cpu-demo
+    python recipes/bcrl_ablation.py --out runs/ablation                  # 3 seeds, cpu-demo-120
     python recipes/bcrl_ablation.py --out runs/ablation --seeds 0        # one seed
     python recipes/bcrl_ablation.py --out runs/ablation --avp runs/avp   # one given AVP eye
     python recipes/bcrl_ablation.py --out runs/ablation --smoke          # a minute, for tests
@@ -63,7 +63,8 @@ class AblationConfig:
     avp: Path | None = None
     """An AVP run directory to start every seed's BC-RL from, instead of training one per seed."""
     avp_preset: str = "bcrl-task"
-    bcrl_preset: str = "cpu-demo"
+    bcrl_preset: str = "cpu-demo-120"
+    """The BC-RL preset of every BC-RL row (cpu-demo-120: the setting of docs/bcrl.md's table)."""
     nproc: int = 2
     """Processes per BC-RL training (torchrun on this machine: 2 uses both cores of 2)."""
     eval_episodes: int = 32

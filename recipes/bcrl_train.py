@@ -133,9 +133,10 @@ class BCRLConfig:
     batch_size: int = 16
     """Environments per process."""
     iterations: int = 120
+    """Collect-and-update iterations (cpu-demo: 240, of which the first 120 are the eye warm-up)."""
     eye_warmup: int = 0
     """Iterations in which the eye's actor is frozen and its critic alone learns the hand reward
-    (0: PPO from the start). From an AVP eye (cpu-demo: 40) the hand first learns to read the
+    (0: PPO from the start). From an AVP eye (cpu-demo: 120 of 240) the hand first learns to read the
     target the AVP eye keeps in view, and PPO's first advantages come from a critic of the hand
     reward: the AVP critic, fitted to the search reward, values in-view states highly, so its
     advantages there are negative under the hand reward, and without the warm-up PPO moved a
@@ -189,17 +190,23 @@ class BCRLConfig:
     predicted and the demonstrated tool paths drawn over its view (baselines write none)."""
 
 
-#: cpu-demo's eye warm-up from the AVP eye: the hand learns to read the target the AVP eye keeps
-#: in view before PPO may move the eye (docs/bcrl.md). cpu-demo's PPO also keeps the AVP eye's
-#: behaviour unless the hand reward says otherwise: a small entropy bonus (0.001; 0.01 spread
-#: the peaked AVP policy toward uniform) and a small critic weight (0.01: the critic shares
-#: the eye's trunk, and at 0.5 its large early errors reshaped the trunk the actor reads).
-EYE_WARMUP = 40
+#: cpu-demo's eye warm-up from the AVP eye, half its 240 iterations: the hand learns to read
+#: the target the AVP eye keeps in view before PPO may move the eye, so that the hand reward
+#: depends on the gaze by then (docs/bcrl.md: with 40 of 240, seed 2's training rollouts fell
+#: from 0.9 in view to 0.4 by iteration 78; with 120, seeds 1 and 2 stayed at 0.84-0.98).
+#: cpu-demo's PPO also keeps the AVP eye's behaviour unless the hand reward says otherwise: a
+#: small entropy bonus (0.001; 0.01 spread the peaked AVP policy toward uniform) and a small
+#: critic weight (0.01: the critic shares the eye's trunk, and at 0.5 its large early errors
+#: reshaped the trunk the actor reads).
+EYE_WARMUP = 120
 _BASE = BCRLConfig()
 _CPU_DEMO = dataclasses.replace(
-    _BASE, baselines=("fixed_gaze",), init=avp_eye(), eye_warmup=EYE_WARMUP,
+    _BASE, baselines=("fixed_gaze",), init=avp_eye(), iterations=240, eye_warmup=EYE_WARMUP,
     ppo=dataclasses.replace(_BASE.ppo, entropy_coeff=0.001, critic_coeff=0.01),
 )  # fmt: skip
+#: cpu-demo before 2026-12-24 (120 iterations, 40 of them the warm-up): the setting of the
+#: ablation's and the two-object task's measured results (docs/bcrl.md).
+_CPU_DEMO_120 = dataclasses.replace(_CPU_DEMO, iterations=120, eye_warmup=40)
 PRESETS: dict[str, BCRLConfig] = {
     "smoke": dataclasses.replace(
         _BASE, model="tiny", batch_size=2, iterations=2, checkpoint_every=1, eval_sets=False,
@@ -211,12 +218,13 @@ PRESETS: dict[str, BCRLConfig] = {
         bc=BCConfig(epochs=1, minibatch_episodes=1), baselines=("fixed_gaze",),
     ),
     "cpu-demo": _CPU_DEMO,
+    "cpu-demo-120": _CPU_DEMO_120,
     # The two-object task: reach the disc A, grasp it, carry it to the bucket B (both anywhere
     # in +-105 deg, often outside the first view); the target is A, then B from the grasp on.
     # 7 s demos hold the whole task (at most 6.5 s), so every 100-step clip holds the grasp.
-    # Otherwise cpu-demo, from the pick-and-place AVP eye.
+    # Otherwise cpu-demo-120 (its measured setting), from the pick-and-place AVP eye.
     "cpu-pick-place": dataclasses.replace(
-        _CPU_DEMO, init=avp_pick_place_eye(),
+        _CPU_DEMO_120, init=avp_pick_place_eye(),
         synth=SynthConfig(
             task="pick_place", episodes=64, seconds=7.0, fps=15.0, width=512, chunk_length=15,
             crf=0, placement_bins=(8, 1),
