@@ -136,13 +136,13 @@ class BCRLConfig:
     """Collect-and-update iterations (cpu-demo: 240, of which the first 120 are the eye warm-up)."""
     eye_warmup: int = 0
     """Iterations in which the eye's actor is frozen and its critic alone learns the hand reward
-    (0: PPO from the start). From an AVP eye (cpu-demo: 120 of 240) the hand first learns to read the
-    target the AVP eye keeps in view, and PPO's first advantages come from a critic of the hand
-    reward: the AVP critic, fitted to the search reward, values in-view states highly, so its
-    advantages there are negative under the hand reward, and without the warm-up PPO moved a
-    searcher that kept the disc in view 0.9 of the time off it (0.3-0.5 within 10 iterations,
-    one seed; docs/bcrl.md). From scratch (one seed, the earlier cpu-demo), 20 warm-up
-    iterations without a critic update did worse than none."""
+    (0: PPO from the start; cpu-demo: 120 of 240, see EYE_WARMUP). From an AVP eye the hand
+    first learns to read the target the AVP eye keeps in view, and PPO's first advantages come
+    from a critic of the hand reward: the AVP critic, fitted to the search reward, values
+    in-view states highly, so its advantages there are negative under the hand reward, and
+    without the warm-up PPO moved a searcher that kept the disc in view 0.9 of the time off it
+    (0.3-0.5 within 10 iterations, one seed; docs/bcrl.md). From scratch (one seed, the earlier
+    cpu-demo), 20 warm-up iterations without a critic update did worse than none."""
     action_set: Literal["paper", "release"] = "paper"
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(
@@ -190,10 +190,11 @@ class BCRLConfig:
     predicted and the demonstrated tool paths drawn over its view (baselines write none)."""
 
 
-#: cpu-demo's eye warm-up from the AVP eye, half its 240 iterations: the hand learns to read
-#: the target the AVP eye keeps in view before PPO may move the eye, so that the hand reward
-#: depends on the gaze by then (docs/bcrl.md: with 40 of 240, seed 2's training rollouts fell
-#: from 0.9 in view to 0.4 by iteration 78; with 120, seeds 1 and 2 stayed at 0.84-0.98).
+#: cpu-demo's eye warm-up from the AVP eye, half its 240 iterations: PPO starts only once the
+#: critic of the hand reward has been fitted (docs/bcrl.md: its loss was 0.040 after 40
+#: iterations and reached its plateau, about 0.002, by iteration 80; with 40 of 240, PPO's first
+#: updates had approximate KL 0.14-0.05 and seed 2's training rollouts fell from 0.9 in view to
+#: 0.39 by iteration 78; with 120, the last 20 iterations of seeds 0-2 were 0.90-0.93 in view).
 #: cpu-demo's PPO also keeps the AVP eye's behaviour unless the hand reward says otherwise: a
 #: small entropy bonus (0.001; 0.01 spread the peaked AVP policy toward uniform) and a small
 #: critic weight (0.01: the critic shares the eye's trunk, and at 0.5 its large early errors
